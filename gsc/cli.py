@@ -1,0 +1,83 @@
+"""The `gsc` command line: thin wrappers that parse arguments, build a config and call the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _write_json(path: str | None, payload: dict) -> None:
+    text = json.dumps(payload, indent=2, sort_keys=False)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n")
+    print(text)
+
+
+# --- gsc world ----------------------------------------------------------------------------------
+
+
+def _world_demo(args: argparse.Namespace) -> int:
+    from gsc.world.oracle import run_demo
+
+    return 0 if run_demo(args.task, seed=args.seed, echo=print) else 1
+
+
+def _world_check(args: argparse.Namespace) -> int:
+    from gsc.world.check import CheckConfig, run_check
+
+    report = run_check(CheckConfig(seeds=args.seeds, oracle_seeds=args.oracle_seeds, seed=args.seed))
+    _write_json(args.json, report)
+    return 0
+
+
+def _add_world(sub: argparse._SubParsersAction) -> None:
+    world = sub.add_parser("world", help="the PyBullet table world").add_subparsers(dest="world_cmd", required=True)
+    demo = world.add_parser("demo", help="run the scripted oracle on one task and print each step")
+    demo.add_argument("--task", default="hook_reach/1")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=_world_demo)
+    check = world.add_parser("check", help="measure primitive success, task sampling, oracle success, speed")
+    check.add_argument("--seeds", type=int, default=100, help="scenes per primitive and seeds per task sampler")
+    check.add_argument("--oracle-seeds", type=int, default=20, help="seeds per task for the oracle")
+    check.add_argument("--seed", type=int, default=0)
+    check.add_argument("--json", default=None)
+    check.set_defaults(func=_world_check)
+
+
+# --- gsc toy ------------------------------------------------------------------------------------
+
+
+def _toy(args: argparse.Namespace) -> int:
+    from gsc.toy.figure import run_toy_figure
+
+    report = run_toy_figure(png=args.png, seed=args.seed)
+    _write_json(args.json, report)
+    return 0
+
+
+def _add_toy(sub: argparse._SubParsersAction) -> None:
+    toy = sub.add_parser("toy", help="the paper's 2-D toy domain: train, compose, draw the figure")
+    toy.add_argument("--png", default="docs/toy.png")
+    toy.add_argument("--json", default=None)
+    toy.add_argument("--seed", type=int, default=0)
+    toy.set_defaults(func=_toy)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gsc", description="Generative Skill Chaining")
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    _add_world(sub)
+    _add_toy(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,18 @@
+"""The four parameterised primitives: pick, place, pull, push."""
+
+from gsc.world.primitives.base import Outcome, Primitive, PrimitiveError
+from gsc.world.primitives.hook import Pull, Push
+from gsc.world.primitives.pick import Pick
+from gsc.world.primitives.place import Place
+
+PRIMITIVES: dict[str, Primitive] = {p.name: p for p in (Pick(), Place(), Pull(), Push())}
+
+
+def get(name: str) -> Primitive:
+    try:
+        return PRIMITIVES[name]
+    except KeyError:
+        raise PrimitiveError(f"unknown primitive {name!r} (known: {', '.join(PRIMITIVES)})") from None
+
+
+__all__ = ["PRIMITIVES", "Outcome", "Primitive", "PrimitiveError", "get"]

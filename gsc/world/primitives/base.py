@@ -1,0 +1,171 @@
+"""What every primitive shares: parameter scaling, argument checks, execution and the common failure tests."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from gsc.world import objects as O
+from gsc.world.motion import RETREAT, Move, MotionScript
+from gsc.world.poses import Pose
+from gsc.world.scene import Scene
+from gsc.world.sim import Record, TableWorld, moved
+from gsc.world.symbolic import SymbolicState
+
+DISTURB_TRANSLATION = 0.05  # an object that is not an argument may not move more than this (m) ...
+DISTURB_ROTATION = math.radians(5.0)  # ... or turn more than this
+HEURISTIC_NOISE = 0.05  # std of the noise added to heuristic actions, in normalised units
+UNIFORM_FRACTION = 0.1  # share of uniform actions in the data-collection mix
+
+
+class PrimitiveError(ValueError):
+    """Parameters or arguments a primitive cannot take at all (wrong shape, NaN, unknown object)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    success: bool
+    reason: str  # empty on success; else what went wrong, in words
+    scene: Scene  # the world after the step (the input scene when it never ran)
+    script: MotionScript | None = None
+    record: Record | None = None
+
+
+class Primitive(ABC):
+    """A parameterised skill. Subclasses fill in the class attributes and the abstract methods."""
+
+    name: str
+    arg_kinds: tuple[tuple[str, ...], ...]  # allowed kinds, per argument
+    param_names: tuple[str, str, str, str]
+    low: tuple[float, float, float, float]
+    high: tuple[float, float, float, float]
+    moves: tuple[int, ...]  # the arguments whose pose this skill changes (the end effector always does)
+    settles: bool = True  # let the world come to rest before judging
+
+    # --- parameters -------------------------------------------------------------------------------
+
+    def scale(self, params) -> np.ndarray:
+        """Normalised parameters in [-1, 1] -> physical values (clipped into range first)."""
+        p = np.asarray(params, dtype=float)
+        if p.shape != (4,):
+            raise PrimitiveError(f"{self.name} takes 4 parameters, got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise PrimitiveError(f"{self.name} parameters must be finite, got {p.tolist()}")
+        lo, hi = np.array(self.low), np.array(self.high)
+        return lo + (np.clip(p, -1.0, 1.0) + 1.0) / 2.0 * (hi - lo)
+
+    def unscale(self, physical) -> np.ndarray:
+        lo, hi = np.array(self.low), np.array(self.high)
+        return np.clip(2.0 * (np.asarray(physical, dtype=float) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+
+    def sample(self, scene: Scene, args, rng: np.random.Generator, uniform: bool | None = None) -> np.ndarray:
+        """A data-collection action: the heuristic plus N(0, 0.05) noise, or (10% of the time) uniform."""
+        if uniform is None:
+            uniform = rng.random() < UNIFORM_FRACTION
+        if uniform:
+            return rng.uniform(-1.0, 1.0, 4)
+        return np.clip(self.heuristic(scene, args, rng) + rng.normal(0.0, HEURISTIC_NOISE, 4), -1.0, 1.0)
+
+    # --- arguments --------------------------------------------------------------------------------
+
+    def check_args(self, kinds: dict[str, str], args) -> str | None:
+        """Arity, existence and kinds; `kinds` maps object names (the table included) to kinds."""
+        sig = ", ".join("|".join(k) for k in self.arg_kinds)
+        if len(args) != len(self.arg_kinds):
+            return f"{self.name} takes {len(self.arg_kinds)} argument(s) ({sig}), got {len(args)}"
+        for i, (a, allowed) in enumerate(zip(args, self.arg_kinds)):
+            if a not in kinds:
+                return f"no object named {a!r} in the scene"
+            if kinds[a] not in allowed:
+                return f"argument {i + 1} of {self.name} must be a {' or '.join(allowed)}; {a} is a {kinds[a]}"
+        if len(set(args)) != len(args):
+            return f"{self.name} needs distinct arguments, got {list(args)}"
+        return None
+
+    # --- provided by each primitive ---------------------------------------------------------------
+
+    @abstractmethod
+    def symbolic_check(self, state: SymbolicState, args) -> str | None:
+        """Why the step cannot run in this symbolic state, or None."""
+
+    @abstractmethod
+    def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
+        """The symbolic state after the step."""
+
+    def precondition(self, scene: Scene, args) -> str | None:
+        """Geometric preconditions on a concrete scene (beyond the symbolic ones)."""
+        return None
+
+    @abstractmethod
+    def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
+        """The motion script that carries out the step with these physical parameters."""
+
+    @abstractmethod
+    def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
+        """The failure reason, or None for success."""
+
+    @abstractmethod
+    def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        """A sensible action in normalised units (data collection adds noise to it)."""
+
+    # --- execution --------------------------------------------------------------------------------
+
+    def execute(self, world: TableWorld, scene: Scene, args, params) -> Outcome:
+        args = tuple(args)
+        reason = self.check_args(SymbolicState.of(scene).kinds, args)
+        if reason:
+            raise PrimitiveError(reason)
+        physical = self.scale(params)
+        reason = self.symbolic_check(SymbolicState.of(scene), args) or self.precondition(scene, args)
+        if reason:
+            return Outcome(False, f"precondition: {reason}", scene)
+        script = self.compile(scene, args, physical)
+        world.reset(scene)
+        record = world.run(script)
+        if self.settles:
+            world.settle()
+        after = world.read()
+        reason = reach_failure(record) or self.judge(scene, after, record, args, physical)
+        reason = reason or disturbance(scene, after, keep=args)
+        return Outcome(reason is None, reason or "", after, script, record)
+
+
+# --- shared helpers -------------------------------------------------------------------------------
+
+
+def reach_failure(record: Record) -> str | None:
+    for phase, err in record.missed:
+        if phase in ("approach", "stroke"):
+            return f"the tool stopped {err * 100:.1f} cm short of its {phase} target"
+    return None
+
+
+def disturbance(before: Scene, after: Scene, keep) -> str | None:
+    """An object that is not an argument moved more than 5 cm or turned more than 5 degrees."""
+    for o in before.objects:
+        if o.name in keep:
+            continue
+        d, a = moved(o.pose, after.get(o.name).pose)
+        if d > DISTURB_TRANSLATION or a > DISTURB_ROTATION:
+            return f"{o.name} was disturbed (moved {d * 100:.1f} cm, turned {math.degrees(a):.1f} deg)"
+    return None
+
+
+def collisions(record: Record, phase: str, allowed) -> str | None:
+    hit = sorted(record.touched(phase) - set(allowed))
+    return f"collided with {', '.join(hit)} during the {phase}" if hit else None
+
+
+def lift_first(scene: Scene) -> list[Move]:
+    """A move straight up to lift height when the tool starts low (primitives begin in free space)."""
+    t = scene.tool
+    if t.position[2] >= O.LIFT_Z - 0.05:
+        return []
+    return [Move(Pose.make((t.position[0], t.position[1], O.LIFT_Z), t.orientation), RETREAT)]
+
+
+def at_height(pose: Pose, z: float) -> Pose:
+    return Pose.make((pose.position[0], pose.position[1], z), pose.orientation)

@@ -1,0 +1,159 @@
+"""pull(obj, hook) and push(obj, hook, rack): strokes of the held hook along the table.
+
+Both work in the object's radial frame: origin at the object's centre, x pointing away from
+the robot's base. Parameters (r, d, y, theta): the hook's origin is put down at (r, y - 0.01)
+in that frame turned by theta (so at y = 0 the middle of the head lines up with the object),
+with the hook's yaw equal to the frame's; then it slides a distance d along the radial
+direction (negative: towards the base) and lifts off.
+
+- pull: r in [-0.2, 0], d in [-0.4, -0.1]: the head comes down behind the object and drags it in.
+- push: r in [-0.4, -0.2], d in [0.1, 0.4]: the head comes down in front and shoves it out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gsc.world import objects as O
+from gsc.world import predicates as P
+from gsc.world.motion import APPROACH, RETREAT, STROKE, TRANSIT, Move, MotionScript
+from gsc.world.poses import Pose, from_yaw
+from gsc.world.primitives.base import Primitive, at_height, collisions, lift_first
+from gsc.world.scene import Scene
+from gsc.world.sim import Record, moved
+from gsc.world.symbolic import SymbolicState
+
+SLIDE_Z = O.HOOK_SIZE[2] / 2 + 0.005  # the hook's origin height while sliding: 5 mm above the table
+HEAD_CENTRE_Y = sum(O.HOOK_HEAD_Y) / 2  # 0.01: the middle of the head in the hook frame
+HEAD_INNER_X = O.HOOK_HEAD_X - O.HOOK_RADIUS  # 0.16: the head's face towards the handle
+HEAD_OUTER_X = O.HOOK_HEAD_X + O.HOOK_RADIUS  # 0.20: the head's outside face
+CONTACT_GAP = 0.025  # the heuristic sets the head down this far from the object
+MIN_PROGRESS = 0.01  # the object must move at least this far in the stroke's direction
+RACK_STILL = 0.02  # push: the rack may not move more than this
+PULL_TARGET_RADIUS = 0.55  # the heuristic pulls objects in to about this radius
+THETA = math.pi / 8  # the heuristic's hook yaw offset
+
+
+class HookStroke(Primitive):
+    """The machinery shared by pull and push; `direction` is -1 (pull) or +1 (push)."""
+
+    param_names = ("r", "d", "y", "theta")
+    direction: int
+
+    def symbolic_check(self, state: SymbolicState, args) -> str | None:
+        hook = args[1]
+        if state.held != hook:
+            return f"{self.name} needs {hook} in the hand (it holds {state.held or 'nothing'})"
+        if args[0] in state.under:
+            return f"{args[0]} is under the rack"
+        return None
+
+    def radial_frame(self, scene: Scene, obj: str, theta: float) -> Pose:
+        x, y, _ = scene.get(obj).pose.position
+        return Pose.from_xyz_yaw(x, y, 0.0, math.atan2(y, x) + theta)
+
+    def hook_poses(self, scene: Scene, obj: str, physical: np.ndarray) -> tuple[Pose, Pose]:
+        """The hook's pose where it is set down and where the stroke ends."""
+        r, d, y, theta = physical
+        frame = self.radial_frame(scene, obj, theta)
+        start = frame.transform((r, y - HEAD_CENTRE_Y, 0.0))
+        start[2] = SLIDE_Z
+        x0, y0, _ = scene.get(obj).pose.position
+        radial = np.array([x0, y0, 0.0]) / max(math.hypot(x0, y0), 1e-9)
+        orientation = from_yaw(frame.yaw)
+        return Pose.make(start, orientation), Pose.make(start + d * radial, orientation)
+
+    def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
+        offset = scene.grasp.offset.inverse()
+        start, end = (p * offset for p in self.hook_poses(scene, args[0], physical))
+        cmds = [
+            *lift_first(scene),
+            Move(at_height(start, O.LIFT_Z), TRANSIT),
+            Move(start, APPROACH),
+            Move(end, STROKE),
+            Move(at_height(end, O.LIFT_Z), RETREAT),
+        ]
+        return MotionScript(self.name, tuple(args), tuple(cmds))
+
+    def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
+        obj, hook = args[0], args[1]
+        hit = collisions(record, "approach", allowed=())
+        if hit:
+            return hit.replace("collided with", "the hook came down on")
+        if after.held != hook:
+            return f"{hook} slipped out of the hand"
+        if not P.upright(after, obj):
+            return f"{obj} fell over"
+        progress = self.direction * (P.radius(after.get(obj)) - P.radius(before.get(obj)))
+        if progress < MIN_PROGRESS:
+            return f"{obj} moved {progress * 100:.1f} cm {'in' if self.direction < 0 else 'out'} (needs 1 cm)"
+        return self.judge_result(before, after, args)
+
+    def judge_result(self, before: Scene, after: Scene, args) -> str | None:
+        return None
+
+    def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        o = scene.get(args[0])
+        radial = np.array(o.pose.position[:2]) / max(P.radius(o), 1e-9)
+        depth = P.footprint(o).extent_along(radial)  # half the object's extent along the stroke
+        r = self.reach(depth)
+        d = self.distance(scene, args)
+        return self.unscale((r, d, 0.0, THETA))
+
+
+class Pull(HookStroke):
+    name = "pull"
+    arg_kinds = (("box",), ("hook",))
+    low = (-0.2, -0.4, -0.05, -math.pi / 2)
+    high = (0.0, -0.1, 0.05, math.pi / 2)
+    moves = (0, 1)
+    direction = -1
+
+    def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
+        return state.moved(args[0], beyond=False)
+
+    def judge_result(self, before: Scene, after: Scene, args) -> str | None:
+        if not P.inworkspace(after, args[0]):
+            return f"{args[0]} is still outside the workspace"
+        return None
+
+    @staticmethod
+    def reach(depth: float) -> float:
+        return depth + CONTACT_GAP - HEAD_INNER_X  # the head's inside face just behind the object
+
+    @staticmethod
+    def distance(scene: Scene, args) -> float:
+        return -(P.radius(scene.get(args[0])) - PULL_TARGET_RADIUS)
+
+
+class Push(HookStroke):
+    name = "push"
+    arg_kinds = (("box",), ("hook",), ("rack",))
+    low = (-0.4, 0.1, -0.05, -math.pi / 2)
+    high = (-0.2, 0.4, 0.05, math.pi / 2)
+    moves = (0, 1)
+    direction = 1
+
+    def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
+        return state.moved(args[0], under=True, beyond=args[2] in state.beyond)
+
+    def judge_result(self, before: Scene, after: Scene, args) -> str | None:
+        obj, rack = args[0], args[2]
+        shift, turn = moved(before.get(rack).pose, after.get(rack).pose)
+        if shift > RACK_STILL or turn > math.radians(5):
+            return f"{rack} was moved ({shift * 100:.1f} cm)"
+        if not P.under(after, obj, rack):
+            return f"{obj} did not end up under {rack}"
+        return None
+
+    @staticmethod
+    def reach(depth: float) -> float:
+        return -(depth + CONTACT_GAP + HEAD_OUTER_X)  # the head's outside face just in front of the object
+
+    @staticmethod
+    def distance(scene: Scene, args) -> float:
+        o, rack = scene.get(args[0]), scene.get(args[2])
+        radial = np.array(o.pose.position[:2]) / max(P.radius(o), 1e-9)
+        return float(np.dot(rack.pose.position[:2], radial)) - P.radius(o)  # bring it to the rack's middle

@@ -1,0 +1,113 @@
+"""pick(obj): grasp an object from above and lift it to transit height.
+
+Parameters (x, y, z, yaw): the grasp point in the object's frame (x in +-0.2, y in +-0.1,
+z in +-0.05 m) and the gripper's yaw relative to the object's (-pi/4 .. 3pi/4; at 0 the fingers
+close along the object's y axis). The tool always points straight down.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gsc.world import objects as O
+from gsc.world import predicates as P
+from gsc.world.motion import APPROACH, RETREAT, TRANSIT, Gripper, Move, MotionScript
+from gsc.world.poses import Pose, top_down
+from gsc.world.primitives.base import Primitive, at_height, collisions, lift_first
+from gsc.world.robot import MAX_WIDTH, canonical_gripper_yaw
+from gsc.world.scene import Scene
+from gsc.world.sim import Record
+from gsc.world.symbolic import SymbolicState
+
+MIN_TOOL_Z = 0.012  # the fingertips sit 7 mm below the tool point: keep them off the table
+FINGER_DEPTH = 0.025  # the heuristic closes the fingers this far below an object's top
+LIFTED_Z = 0.25  # a picked object must end at least this high
+
+
+class Pick(Primitive):
+    name = "pick"
+    arg_kinds = (("box", "hook"),)
+    param_names = ("x", "y", "z", "yaw")
+    low = (-0.2, -0.1, -0.05, -math.pi / 4)
+    high = (0.2, 0.1, 0.05, 3 * math.pi / 4)
+    moves = (0,)
+    settles = False
+
+    def symbolic_check(self, state: SymbolicState, args) -> str | None:
+        (obj,) = args
+        if state.held is not None:
+            return f"the hand already holds {state.held}"
+        if obj in state.beyond:
+            return f"{obj} is out of the workspace (pull it closer first)"
+        if obj in state.under:
+            return f"{obj} is under the rack"
+        on_top = [o for o, s in state.support.items() if s == obj]
+        if on_top:
+            return f"{', '.join(on_top)} rests on {obj}"
+        return None
+
+    def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
+        (obj,) = args
+        return state.holding(obj).moved(obj)
+
+    def precondition(self, scene: Scene, args) -> str | None:
+        (obj,) = args
+        if not P.inworkspace(scene, obj):
+            return f"{obj} is not in the workspace"
+        return None
+
+    def grasp_pose(self, scene: Scene, obj: str, physical: np.ndarray) -> Pose:
+        o = scene.get(obj)
+        x, y, z, yaw = physical
+        point = o.pose.transform((x, y, z))
+        point[2] = max(point[2], MIN_TOOL_Z)
+        azimuth = math.atan2(point[1], point[0])
+        return Pose.make(point, top_down(canonical_gripper_yaw(o.pose.yaw + yaw, azimuth)))
+
+    def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
+        grasp = self.grasp_pose(scene, args[0], physical)
+        above = at_height(grasp, O.LIFT_Z)
+        width = self._width(scene.get(args[0]).size, physical[3])
+        cmds = [
+            *lift_first(scene),
+            Gripper("open", MAX_WIDTH),
+            Move(above, TRANSIT),
+            Move(grasp, APPROACH),
+            Gripper("grasp", width),
+            Move(above, RETREAT),
+        ]
+        return MotionScript(self.name, tuple(args), tuple(cmds))
+
+    @staticmethod
+    def _width(size, yaw: float) -> float:
+        """The object's width between the fingers (they close along the object's y turned by yaw)."""
+        return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
+
+    def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
+        (obj,) = args
+        hit = collisions(record, "approach", allowed={obj})
+        if hit:
+            return hit
+        if record.grasp_failure:
+            return f"grasp failed: {record.grasp_failure}"
+        if after.held != obj:
+            return f"{obj} was not held after lifting"
+        if after.get(obj).pose.position[2] < LIFTED_Z:
+            return f"{obj} was not lifted (it is at z = {after.get(obj).pose.position[2]:.2f} m)"
+        return None
+
+    def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        o = scene.get(args[0])
+        top = O.top_offset(o.kind, o.size)
+        z = float(np.clip(top - FINGER_DEPTH, self.low[2], self.high[2]))
+        if o.kind == "hook":
+            x, y, yaw = HOOK_GRASP_X, O.HOOK_HANDLE_Y, 0.0
+        else:
+            x, y = 0.0, 0.0
+            yaw = 0.0 if o.size[1] <= o.size[0] else math.pi / 2  # close across the narrower side
+        return self.unscale((x, y, z, yaw))
+
+
+HOOK_GRASP_X = 0.0  # the heuristic grasps the middle of the handle

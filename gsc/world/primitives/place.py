@@ -1,0 +1,133 @@
+"""place(obj, target): put the held object down, upright, on the table or on a rack.
+
+Parameters (x, y, z, yaw): where the object's centre goes on the target's footprint (table:
+world x in [0.28, 0.70], y in [-0.45, 0.45]; rack: its top, x in +-0.11, y in +-0.16 in the
+rack's frame), the height of the object's bottom above the target's top when released
+(0 .. 0.1 m), and the object's yaw relative to the target's (-pi/2 .. pi/2). Because the
+footprint depends on the target, x and y stay fractions in [-1, 1] after `scale`; the mapping
+onto the target happens in `object_pose`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gsc.world import footprint as F
+from gsc.world import objects as O
+from gsc.world import predicates as P
+from gsc.world.motion import APPROACH, RETREAT, TRANSIT, Gripper, Move, MotionScript
+from gsc.world.poses import Pose, from_yaw
+from gsc.world.primitives.base import Primitive, at_height, collisions, lift_first
+from gsc.world.robot import MAX_WIDTH
+from gsc.world.scene import Scene
+from gsc.world.sim import Record
+from gsc.world.symbolic import SymbolicState
+
+RELEASE_Z = 0.01  # the heuristic lets go this far above the target
+RACK_X = (-O.RACK_SIZE[0] / 2, O.RACK_SIZE[0] / 2)
+RACK_Y = (-O.RACK_SIZE[1] / 2, O.RACK_SIZE[1] / 2)
+TABLE_REGION_X = (0.40, 0.64)  # where the heuristic puts things on the table (inside the workspace)
+TABLE_REGION_Y = (-0.30, 0.30)
+MAX_TRIES = 30
+
+
+class Place(Primitive):
+    name = "place"
+    arg_kinds = (("box", "hook"), ("table", "rack"))
+    param_names = ("x", "y", "z", "yaw")
+    low = (-1.0, -1.0, 0.0, -math.pi / 2)
+    high = (1.0, 1.0, 0.1, math.pi / 2)
+    moves = (0,)
+
+    def symbolic_check(self, state: SymbolicState, args) -> str | None:
+        obj, target = args
+        if state.held != obj:
+            return f"{obj} is not in the hand (it holds {state.held or 'nothing'})"
+        return None
+
+    def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
+        obj, target = args
+        return state.holding(None).moved(obj, beyond=False, under=False, support=target)
+
+    def footprint_range(self, scene: Scene, target: str) -> tuple[tuple[float, float], tuple[float, float]]:
+        if scene.get(target).kind == "rack":
+            return RACK_X, RACK_Y
+        return O.PLACE_X, O.PLACE_Y
+
+    def object_pose(self, scene: Scene, obj: str, target: str, physical: np.ndarray) -> Pose:
+        """Where the placed object's origin goes."""
+        (x0, x1), (y0, y1) = self.footprint_range(scene, target)
+        u, v, z, yaw = physical
+        x = x0 + (u + 1.0) / 2.0 * (x1 - x0)
+        y = y0 + (v + 1.0) / 2.0 * (y1 - y0)
+        o, t = scene.get(obj), scene.get(target)
+        top = P.top_z(t)
+        frame = Pose.from_xyz_yaw(*t.pose.position[:2], 0.0, t.pose.yaw) if t.kind == "rack" else Pose()
+        xy = frame.transform((x, y, 0.0))
+        height = top + z + O.bottom_offset(o.kind, o.size)
+        return Pose.make((xy[0], xy[1], height), from_yaw(frame.yaw + yaw))
+
+    def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
+        obj, target = args
+        hand = self.object_pose(scene, obj, target, physical) * scene.grasp.offset.inverse()
+        above = at_height(hand, max(O.LIFT_Z, hand.position[2]))
+        cmds = [
+            *lift_first(scene),
+            Move(above, TRANSIT),
+            Move(hand, APPROACH),
+            Gripper("open", MAX_WIDTH),
+            Move(above, RETREAT),
+        ]
+        return MotionScript(self.name, tuple(args), tuple(cmds))
+
+    def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
+        obj, target = args
+        hit = collisions(record, "approach", allowed={target})
+        if hit:
+            return hit
+        if after.held == obj:
+            return f"{obj} is still in the hand"
+        if not P.upright(after, obj):
+            return f"{obj} fell over"
+        if not P.on(after, obj, target):
+            return f"{obj} did not end up on {target}"
+        return None
+
+    def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        """A free spot on the target (found by rejection sampling), released just above it, yaw 0."""
+        obj, target = args
+        o, t = scene.get(obj), scene.get(target)
+        (x0, x1), (y0, y1) = self.footprint_range(scene, target)
+        if t.kind != "rack":
+            (x0, x1), (y0, y1) = TABLE_REGION_X, TABLE_REGION_Y
+        hx, hy = o.size[0] / 2, o.size[1] / 2
+        margin = 0.01
+        best = None
+        for _ in range(MAX_TRIES):
+            x = rng.uniform(x0 + hx + margin, x1 - hx - margin) if x1 - x0 > 2 * (hx + margin) else 0.5 * (x0 + x1)
+            y = rng.uniform(y0 + hy + margin, y1 - hy - margin) if y1 - y0 > 2 * (hy + margin) else 0.5 * (y0 + y1)
+            params = self._normalise(scene, target, x, y, RELEASE_Z, 0.0)
+            best = params
+            if self._spot_is_free(scene, obj, target, params):
+                break
+        return best
+
+    def _normalise(self, scene: Scene, target: str, x: float, y: float, z: float, yaw: float) -> np.ndarray:
+        (x0, x1), (y0, y1) = self.footprint_range(scene, target)
+        u = 2.0 * (x - x0) / (x1 - x0) - 1.0
+        v = 2.0 * (y - y0) / (y1 - y0) - 1.0
+        return np.clip(np.array([u, v, *self.unscale((0.0, 0.0, z, yaw))[2:]]), -1.0, 1.0)
+
+    def _spot_is_free(self, scene: Scene, obj: str, target: str, params: np.ndarray) -> bool:
+        pose = self.object_pose(scene, obj, target, self.scale(params))
+        placed = scene.with_pose(obj, pose).replace(grasp=None)
+        here = P.footprint(placed.get(obj))
+        for other in placed.objects:
+            if other.name in (obj, target):
+                continue
+            gap = 0.10 if other.kind == "rack" or other.kind == "hook" else 0.04
+            if F.distance(here, P.footprint(other)) < gap:
+                return False
+        return True
