@@ -1,0 +1,202 @@
+"""Chain composition (the paper's Algorithm 1): per-link scores summed into one EpsFn over a chain.
+
+A chain of K links is a flat vector of nodes [s0, a1, s1, a2, s2, ..., aK, sK] (state dim S,
+action dim A; D = (K + 1) S + K A). Link k sees the window (s_{k-1}, a_k, s_k), laid out
+[s_in, a, s_out] (width W = 2S + A), which is contiguous in the chain.
+
+A link model is any object with
+
+    eps(x (M, W), t (M,), parts (M,) long) -> (M, W)
+
+where parts asks for 0 = JOINT eps over (s_in, a, s_out), 1 = S_IN marginal eps of s_in alone,
+2 = S_OUT marginal eps of s_out alone. For 1 and 2 only the present part's columns are read; the
+model must ignore (mask) the other input columns itself, the composer passes them as they are.
+
+The composed eps is
+
+    sum_k eps_k(s_{k-1}, a_k, s_k)
+      - sum_{k=1}^{K-1} [gamma_k eps_k^{s_out}(s_k) + (1 - gamma_k) eps_{k+1}^{s_in}(s_k)],
+
+i.e. the chain density prod_k q_k / prod_k q_k(s_k)^gamma_k q_{k+1}(s_k)^(1 - gamma_k). gamma_k = 0
+is the forward factorisation q_k(s_{k-1}, a_k, s_k) q_{k+1}(a_{k+1}, s_{k+1} | s_k): s_k is where
+link k takes it (a rollout); gamma_k = 1 is the backward one: s_k is where link k + 1 can start.
+Each call makes exactly one `eps` call per distinct model, over every row that model serves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+from torch import Tensor
+
+from gsc.diffusion.known import Known
+
+JOINT, S_IN, S_OUT = 0, 1, 2
+
+
+class LinkModel(Protocol):
+    def eps(self, x: Tensor, t: Tensor, parts: Tensor) -> Tensor: ...
+
+
+def part_mask(parts: Tensor, state_dim: int, action_dim: int) -> Tensor:
+    """Which columns of [s_in, a, s_out] each row's part covers: bool (M, 2S + A)."""
+    S, A = state_dim, action_dim
+    col = torch.arange(2 * S + A, device=parts.device)  # (W,)
+    p = parts[:, None]  # (M, 1)
+    return (p == JOINT) | ((p == S_IN) & (col < S)) | ((p == S_OUT) & (col >= S + A))
+
+
+@dataclass(frozen=True)
+class Link:
+    """One link of a chain: which model, the state-dim order it sees, its gamma at its s_out."""
+
+    model_key: str
+    perm: Tensor | None = None  # (S,) long: skill_state = canonical_state[..., perm]; None = identity
+    gamma: float = 0.5
+
+
+@dataclass(frozen=True)
+class ChainLayout:
+    """Where each node of a chain [s0, a1, s1, ..., aK, sK] lives in the flat vector."""
+
+    state_dim: int
+    action_dim: int
+    num_links: int
+
+    @property
+    def dim(self) -> int:
+        return (self.num_links + 1) * self.state_dim + self.num_links * self.action_dim
+
+    @property
+    def num_states(self) -> int:
+        return self.num_links + 1
+
+    def _state_index(self, k: int) -> int:
+        if not -self.num_states <= k < self.num_states:
+            raise IndexError(f"state node {k} out of range for a chain of {self.num_links} links")
+        return k % self.num_states
+
+    def _action_index(self, k: int) -> int:
+        if not (1 <= k <= self.num_links or -self.num_links <= k <= -1):
+            raise IndexError(f"action {k} out of range: actions are a1..a{self.num_links} (or -1 for the last)")
+        return k if k > 0 else self.num_links + 1 + k
+
+    def state_slice(self, k: int) -> slice:
+        start = self._state_index(k) * (self.state_dim + self.action_dim)
+        return slice(start, start + self.state_dim)
+
+    def action_slice(self, k: int) -> slice:
+        """Action a_k (k = 1..K, negative from the end) of link k."""
+        start = (self._action_index(k) - 1) * (self.state_dim + self.action_dim) + self.state_dim
+        return slice(start, start + self.action_dim)
+
+    def link_slice(self, k: int) -> slice:
+        """The window (s_{k-1}, a_k, s_k) of link k (k = 1..K)."""
+        start = (self._action_index(k) - 1) * (self.state_dim + self.action_dim)
+        return slice(start, start + 2 * self.state_dim + self.action_dim)
+
+    def state(self, x: Tensor, k: int) -> Tensor:
+        return x[..., self.state_slice(k)]  # (N, S)
+
+    def action(self, x: Tensor, k: int) -> Tensor:
+        return x[..., self.action_slice(k)]  # (N, A)
+
+    def states(self, x: Tensor) -> Tensor:
+        return torch.stack([self.state(x, k) for k in range(self.num_states)], dim=-2)  # (N, K + 1, S)
+
+    def actions(self, x: Tensor) -> Tensor:
+        return torch.stack([self.action(x, k) for k in range(1, self.num_links + 1)], dim=-2)  # (N, K, A)
+
+    def join(self, states: Tensor, actions: Tensor) -> Tensor:
+        """Inverse of (states, actions): (N, K + 1, S), (N, K, A) -> (N, D)."""
+        parts = [states[..., 0, :]]
+        for k in range(self.num_links):
+            parts += [actions[..., k, :], states[..., k + 1, :]]
+        return torch.cat(parts, dim=-1)
+
+    def known_state(self, k: int, values: Tensor, dims: Sequence[int] | None = None) -> Known:
+        """Hold state node k fixed to values (N or 1, S), in all its dims or only in `dims`."""
+        sl = self.state_slice(k)
+        full = torch.zeros(values.shape[:-1] + (self.dim,), dtype=values.dtype, device=values.device)
+        full[..., sl] = values
+        mask = torch.zeros(self.dim, dtype=torch.bool, device=values.device)
+        chosen = torch.arange(sl.start, sl.stop) if dims is None else sl.start + torch.as_tensor(dims)
+        mask[chosen] = True
+        return Known(full, mask)
+
+
+@dataclass(frozen=True)
+class _ModelRows:
+    """Every row one model serves in a chain: gather index, part and signed weight per column."""
+
+    key: str
+    index: Tensor  # (R, W) long: chain dim read (and written) by each model column
+    parts: Tensor  # (R,) long
+    coef: Tensor  # (R, W): +1 on a joint row, -weight on a marginal's present columns, 0 elsewhere
+
+
+def _window_index(layout: ChainLayout, k: int, perm: Tensor | None) -> Tensor:
+    """Chain dims feeding the model's [s_in, a, s_out] columns of link k, in the model's order, (W,)."""
+    S, A = layout.state_dim, layout.action_dim
+    p = torch.arange(S) if perm is None else perm.long()
+    if sorted(p.tolist()) != list(range(S)):
+        raise ValueError(f"link {k}: perm must be a permutation of range({S}), got {p.tolist()}")
+    return layout.link_slice(k).start + torch.cat([p, S + torch.arange(A), S + A + p])
+
+
+def _plan_rows(layout: ChainLayout, links: Sequence[Link]) -> list[_ModelRows]:
+    S, A = layout.state_dim, layout.action_dim
+    W = 2 * S + A
+    rows: dict[str, list[tuple[Tensor, int, Tensor]]] = {}
+    windows = [_window_index(layout, k + 1, link.perm) for k, link in enumerate(links)]
+    for k, link in enumerate(links):
+        if not 0.0 <= link.gamma <= 1.0:
+            raise ValueError(f"link {k + 1}: gamma must be in [0, 1], got {link.gamma}")
+        rows.setdefault(link.model_key, []).append((windows[k], JOINT, torch.ones(W)))
+        if k + 1 == len(links):
+            break  # the last link's s_out is the goal state: no neighbour to share it with
+        shared = [(link, windows[k], S_OUT, link.gamma), (links[k + 1], windows[k + 1], S_IN, 1.0 - link.gamma)]
+        for owner, window, part, weight in shared:
+            if weight > 0.0:
+                coef = -weight * part_mask(torch.tensor([part]), S, A)[0].float()
+                rows.setdefault(owner.model_key, []).append((window, part, coef))
+    return [
+        _ModelRows(key, torch.stack([w for w, _, _ in r]), torch.tensor([p for _, p, _ in r]), torch.stack([c for _, _, c in r]))
+        for key, r in rows.items()
+    ]
+
+
+class ChainEps:
+    """The composed EpsFn over a whole chain (N, D); see the module docstring."""
+
+    def __init__(self, models: Mapping[str, LinkModel], links: Sequence[Link], state_dim: int, action_dim: int):
+        if not links:
+            raise ValueError("a chain needs at least one link")
+        missing = sorted({link.model_key for link in links} - set(models))
+        if missing:
+            raise ValueError(f"no link model for {missing}")
+        self.layout = ChainLayout(state_dim, action_dim, len(links))
+        self.models = models
+        self.links = tuple(links)
+        self._rows = _plan_rows(self.layout, self.links)
+
+    def __call__(self, x: Tensor, t: Tensor) -> Tensor:
+        N = x.shape[0]
+        out = torch.zeros_like(x)  # (N, D)
+        for rows in self._rows:
+            index, coef = rows.index.to(x.device), rows.coef.to(device=x.device, dtype=x.dtype)
+            R, W = index.shape
+            xr = x[:, index].transpose(0, 1).reshape(R * N, W)  # (R N, W), row r * N + n
+            parts = rows.parts.to(x.device).repeat_interleave(N)  # (R N,)
+            e = self.models[rows.key].eps(xr, t.repeat(R), parts).reshape(R, N, W)
+            e = torch.where(coef[:, None, :] != 0, e * coef[:, None, :], 0.0)  # (R, N, W)
+            out = out.index_add(1, index.reshape(-1), e.transpose(0, 1).reshape(N, R * W))
+        return out
+
+
+def compose_chain(models: Mapping[str, LinkModel], links: Sequence[Link], state_dim: int, action_dim: int) -> ChainEps:
+    """The chain's EpsFn: usable by every sampler, by `Known.wrap` and by `guided`."""
+    return ChainEps(models, links, state_dim, action_dim)
