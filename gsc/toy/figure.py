@@ -109,9 +109,14 @@ def sample_panels(config: ToyConfig, schedule: CosineSchedule, models: dict[str,
     return {name: _sample(config, schedule, eps, known, i) for i, (name, (eps, known)) in enumerate(panels.items())}
 
 
-def sample_gamma_sweep(config: ToyConfig, schedule: CosineSchedule, models: dict[str, LinkEpsNet]) -> dict[float, Tensor]:
-    """Panel (b) again at every gamma of the sweep (same noise as panel (b))."""
-    return {gamma: _sample(config, schedule, _chain(models, gamma), None, 0) for gamma in config.gamma_sweep}
+def sample_gamma_sweep(
+    config: ToyConfig, schedule: CosineSchedule, models: dict[str, LinkEpsNet], panel_b: Tensor
+) -> dict[float, Tensor]:
+    """Panel (b) again at every gamma of the sweep, from the same noise (panel (b) itself at config.gamma)."""
+    return {
+        gamma: panel_b if gamma == config.gamma else _sample(config, schedule, _chain(models, gamma), None, 0)
+        for gamma in config.gamma_sweep
+    }
 
 
 def _fraction(mask: Tensor) -> float:
@@ -154,7 +159,7 @@ def run_toy(config: ToyConfig) -> ToyResult:
         t1 = time.perf_counter()
         with torch.no_grad():
             panels = sample_panels(config, schedule, models)
-            sweep = sample_gamma_sweep(config, schedule, models)
+            sweep = sample_gamma_sweep(config, schedule, models, panels["b"])
         t2 = time.perf_counter()
     metrics = measure(panels, sweep)
     metrics["samples_per_panel"] = config.samples
