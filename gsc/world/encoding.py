@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from gsc.world import objects as O
-from gsc.world.poses import Pose, join_tilt_yaw, split_tilt_yaw, to_matrix
+from gsc.world.poses import Pose, heading, join_tilt_yaw, split_tilt_yaw, to_matrix
 from gsc.world.scene import Grasp, Scene, SceneObject
 
 ROWS = 8
@@ -87,7 +87,7 @@ def _row(o: SceneObject, held: bool) -> np.ndarray:
 def _tool_row(scene: Scene) -> np.ndarray:
     row = np.zeros(F)
     m = to_matrix(scene.tool.orientation)
-    yaw = math.atan2(m[1, 0], m[0, 0])  # heading of the tool's x axis
+    yaw = heading(scene.tool.orientation)
     row[0:3] = scene.tool.position
     row[3:5] = math.cos(2 * yaw), math.sin(2 * yaw)
     row[5:7] = -m[:2, 2]

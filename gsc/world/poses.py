@@ -129,6 +129,13 @@ def join_tilt_yaw(up, yaw: float) -> np.ndarray:
     return normalize(multiply(tilt_rotation(up), from_yaw(yaw)))
 
 
+def heading(q) -> float:
+    """Direction of the body's x axis in the table plane: for an upright body its yaw, for the
+    downward-pointing tool the `yaw` of `top_down(yaw)`."""
+    m = to_matrix(q)
+    return math.atan2(m[1, 0], m[0, 0])
+
+
 def yaw_of(q) -> float:
     w, x, y, z = q
     if abs(x) < 1e-9 and abs(y) < 1e-9:  # a pure rotation about z: the common case, made cheap

@@ -20,12 +20,48 @@ UPRIGHT_COS = 0.99  # |body z . world z|
 ON_GAP = 0.04  # a's bottom at most this far above b's top
 ON_SINK = 0.01  # ... and at most this far below it (contact tolerance)
 FREE_GAP = {"box": 0.05, "hook": 0.05, "rack": 0.10}  # clearance from another object of this kind
-NONBLOCKING_MARGIN = 0.03
+NONBLOCKING_MARGIN = 0.15  # half the width of the corridor a hook stroke to the target sweeps ...
+NONBLOCKING_BEYOND = 0.20  # ... which reaches this far past the target (the head goes behind it)
 
 
 def footprint(o: SceneObject) -> F.Rect:
+    """The object's bounding rectangle seen from above."""
     x, y, _ = o.pose.position
     return F.Rect((x, y), (o.size[0] / 2, o.size[1] / 2), o.pose.yaw)
+
+
+def shapes(o: SceneObject) -> list[F.Rect]:
+    """The object's solid parts seen from above: the hook's handle and head bars (its bounding box is
+    mostly empty), the footprint for everything else. Clearances are measured between these."""
+    if o.kind != "hook":
+        return [footprint(o)]
+    yaw = o.pose.yaw
+    out = []
+    for part in O.parts(o.kind, o.size):
+        centre = o.pose.transform(part.pose.position)[:2]
+        length = part.size[2] / 2
+        along_x = abs(part.pose.position[1] - O.HOOK_HANDLE_Y) < 1e-9  # the handle runs along x
+        half = (length, O.HOOK_RADIUS) if along_x else (O.HOOK_RADIUS, length)
+        out.append(F.Rect((float(centre[0]), float(centre[1])), half, yaw))
+    return out
+
+
+def clearance(a: SceneObject, b: SceneObject) -> float:
+    """The distance between two objects' solid parts seen from above (0 when they overlap)."""
+    return min(F.distance(p, q) for p in shapes(a) for q in shapes(b))
+
+
+def overlaps(a: SceneObject, b: SceneObject) -> bool:
+    """Do the two objects' solid parts overlap seen from above."""
+    return any(F.overlap(p, q) for p in shapes(a) for q in shapes(b))
+
+
+def closer_than(a: SceneObject, b: SceneObject, gap: float) -> bool:
+    return any(F.closer_than(p, q, gap) for p in shapes(a) for q in shapes(b))
+
+
+def distance_to_segment(o: SceneObject, p, q) -> float:
+    return min(F.segment_distance(p, q, r) for r in shapes(o))
 
 
 def radius(o: SceneObject) -> float:
@@ -56,13 +92,13 @@ def on(scene: Scene, a: str, b: str) -> bool:
         return False
     oa, ob = scene.get(a), scene.get(b)
     gap = bottom_z(oa) - top_z(ob)
-    return upright(scene, a) and -ON_SINK <= gap <= ON_GAP and F.overlap(footprint(oa), footprint(ob))
+    return upright(scene, a) and -ON_SINK <= gap <= ON_GAP and overlaps(oa, ob)
 
 
 def under(scene: Scene, a: str, rack: str) -> bool:
     oa, orack = scene.get(a), scene.get(rack)
     below = top_z(oa) <= orack.pose.position[2] - O.RACK_TOP_THICKNESS + 0.005
-    return not inhand(scene, a) and below and F.overlap(footprint(oa), footprint(orack))
+    return not inhand(scene, a) and below and overlaps(oa, orack)
 
 
 def inworkspace(scene: Scene, a: str) -> bool:
@@ -85,16 +121,17 @@ def free(scene: Scene, a: str) -> bool:
         if on(scene, a, ob.name):
             continue  # resting on something is support, not crowding
         gap = max(FREE_GAP[oa.kind], FREE_GAP[ob.kind])
-        if F.closer_than(footprint(oa), footprint(ob), gap):
+        if closer_than(oa, ob, gap):
             return False
     return True
 
 
 def nonblocking(scene: Scene, target: str, obstacle: str) -> bool:
-    """The straight line from the robot's base to `target` misses `obstacle` (inflated)."""
-    t = scene.get(target).pose.position
-    rect = footprint(scene.get(obstacle)).inflate(NONBLOCKING_MARGIN)
-    return F.segment_distance((0.0, 0.0), (t[0], t[1]), rect) > 0.0
+    """`obstacle` stays out of the way to `target`: the line from the robot's base to a point a
+    little beyond `target` keeps 0.15 m from its footprint (the corridor a hook stroke sweeps)."""
+    t = np.array(scene.get(target).pose.position[:2])
+    end = t * (1.0 + NONBLOCKING_BEYOND / max(float(np.linalg.norm(t)), 1e-9))
+    return distance_to_segment(scene.get(obstacle), (0.0, 0.0), end) > NONBLOCKING_MARGIN
 
 
 def infront(scene: Scene, a: str, b: str) -> bool:

@@ -23,6 +23,7 @@ MAX_OBJECTS = 6  # movable objects; with the table and the end effector a state 
 HOME_JOINTS = (0.0, -0.5, 0.0, -2.28, 0.0, 1.78, 0.0)
 HOME_TOOL = Pose.make((0.40, 0.0, 0.44), top_down(0.0))
 GRIPPER_OPEN = 0.08
+WORLD_EXTENT = 5.0  # the floor under the table reaches this far; an object that falls off lands on it
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
 
@@ -229,8 +230,8 @@ def validate(scene: Scene) -> None:
             raise SceneError(f"{path}.color", f"expected RGBA in [0, 1], got {list(o.color)}")
         _finite(f"{path}.position", o.pose.position)
         x, y, z = o.pose.position
-        if not (-1.5 <= x <= 1.5 and -1.5 <= y <= 1.5 and -1.0 <= z <= 1.5):
-            raise SceneError(f"{path}.position", f"{[x, y, z]} is nowhere near the table")
+        if not (-WORLD_EXTENT <= x <= WORLD_EXTENT and -WORLD_EXTENT <= y <= WORLD_EXTENT and -1.5 <= z <= 3.0):
+            raise SceneError(f"{path}.position", f"{[x, y, z]} is outside the world (+-{WORLD_EXTENT} m)")
     _finite("tool.position", scene.tool.position)
     if scene.joints is not None and (len(scene.joints) != 7 or not all(math.isfinite(j) for j in scene.joints)):
         raise SceneError("joints", f"expected 7 finite joint angles, got {scene.joints}")

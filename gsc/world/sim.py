@@ -16,7 +16,7 @@ from gsc.world import objects as O
 from gsc.world.motion import Gripper, Move, MotionScript
 from gsc.world.poses import Pose, angle_between, from_pybullet, to_pybullet
 from gsc.world.robot import CONTROL_EVERY, HAND_LINK, Panda
-from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, Grasp, Scene, SceneObject
+from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, WORLD_EXTENT, Grasp, Scene, SceneObject
 
 HZ = 240
 DT = 1.0 / HZ
@@ -48,7 +48,7 @@ class TableWorld:
         pb.setPhysicsEngineParameter(fixedTimeStep=DT, numSolverIterations=40, physicsClientId=self.c)
         self.table = self._create(O.TABLE, "table", O.TABLE_SIZE, O.COLORS["table"], mass=0.0)
         pb.resetBasePositionAndOrientation(self.table, O.TABLE_CENTER, [0, 0, 0, 1], physicsClientId=self.c)
-        self.floor = self._create("floor", "table", (4.0, 4.0, 0.1), (0.3, 0.3, 0.3, 1.0), mass=0.0)
+        self.floor = self._create("floor", "table", (10.0, 10.0, 0.1), (0.3, 0.3, 0.3, 1.0), mass=0.0)
         pb.resetBasePositionAndOrientation(self.floor, (0, 0, -0.9), [0, 0, 0, 1], physicsClientId=self.c)
         self.robot = Panda(self.c)
         for link in (-1, 0, 1):  # the base stands on the table
@@ -58,6 +58,7 @@ class TableWorld:
         self._attach: int | None = None
         self._held: str | None = None
         self._template: list[SceneObject] = []
+        self.lost: list[str] = []
         self.steps = 0
 
     def close(self) -> None:
@@ -157,10 +158,16 @@ class TableWorld:
                 pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_SLEEP, physicsClientId=self.c)
 
     def read(self) -> Scene:
+        """The current world as a Scene. An object thrown out of the world (a physics blow-up) is
+        clamped to its edge and named in `self.lost`."""
         objs = []
+        self.lost = []
         for o in self._template:
             pos, orn = pb.getBasePositionAndOrientation(self.body(o.name), physicsClientId=self.c)
-            objs.append(SceneObject(o.name, o.kind, o.size, Pose.make(pos, from_pybullet(orn)), o.color))
+            inside = np.clip(pos, (-WORLD_EXTENT, -WORLD_EXTENT, -1.5), (WORLD_EXTENT, WORLD_EXTENT, 3.0))
+            if not np.allclose(inside, pos):
+                self.lost.append(o.name)
+            objs.append(SceneObject(o.name, o.kind, o.size, Pose.make(inside, from_pybullet(orn)), o.color))
         tool = self.robot.tool_pose()
         grasp = None
         if self._held is not None:

@@ -9,12 +9,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from gsc.world import objects as O
-from gsc.world.motion import RETREAT, Move, MotionScript
-from gsc.world.poses import Pose
+from gsc.world.motion import RETREAT, TRANSIT, Move, MotionScript
+from gsc.world.poses import Pose, wrap_angle
 from gsc.world.scene import Scene
 from gsc.world.sim import Record, TableWorld, moved
 from gsc.world.symbolic import SymbolicState
 
+ARC_STEP = 0.5  # rad of azimuth between via points of a transit
+ARC_MIN_RADIUS = 0.40  # m: transits keep this far from the base axis
 DISTURB_TRANSLATION = 0.05  # an object that is not an argument may not move more than this (m) ...
 DISTURB_ROTATION = math.radians(5.0)  # ... or turn more than this
 HEURISTIC_NOISE = 0.05  # std of the noise added to heuristic actions, in normalised units
@@ -128,6 +130,8 @@ class Primitive(ABC):
         if self.settles:
             world.settle()
         after = world.read()
+        if world.lost:
+            return Outcome(False, f"physics blew up: {', '.join(world.lost)} left the world", after, script, record)
         reason = reach_failure(record) or self.judge(scene, after, record, args, physical)
         reason = reason or disturbance(scene, after, keep=args)
         return Outcome(reason is None, reason or "", after, script, record)
@@ -165,6 +169,31 @@ def lift_first(scene: Scene) -> list[Move]:
     if t.position[2] >= O.LIFT_Z - 0.05:
         return []
     return [Move(Pose.make((t.position[0], t.position[1], O.LIFT_Z), t.orientation), RETREAT)]
+
+
+def travel(scene: Scene, goal: Pose) -> list[Move]:
+    """From wherever the tool is to `goal` (at lift height) through free space.
+
+    Far-apart poses are joined by an arc around the robot's base (via points every ARC_STEP of
+    azimuth, never closer to the base axis than ARC_MIN_RADIUS): a straight line between the two
+    sides of the table would pass next to the base axis, where the arm cannot follow it.
+    """
+    moves = lift_first(scene)
+    start = moves[-1].pose if moves else scene.tool
+    a0, a1 = (math.atan2(p.position[1], p.position[0]) for p in (start, goal))
+    r0, r1 = (math.hypot(p.position[0], p.position[1]) for p in (start, goal))
+    turn = wrap_angle(a1 - a0)
+    n = int(abs(turn) // ARC_STEP)
+    q0, q1 = np.asarray(start.orientation), np.asarray(goal.orientation)
+    if np.dot(q0, q1) < 0:
+        q1 = -q1
+    for k in range(1, n + 1):
+        s = k / (n + 1)
+        a, r = a0 + s * turn, max(ARC_MIN_RADIUS, r0 + s * (r1 - r0))
+        z = start.position[2] + s * (goal.position[2] - start.position[2])
+        moves.append(Move(Pose.make((r * math.cos(a), r * math.sin(a), z), q0 + s * (q1 - q0)), TRANSIT))
+    moves.append(Move(goal, TRANSIT))
+    return moves
 
 
 def at_height(pose: Pose, z: float) -> Pose:

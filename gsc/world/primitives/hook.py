@@ -18,9 +18,9 @@ import numpy as np
 
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, STROKE, TRANSIT, Move, MotionScript
+from gsc.world.motion import APPROACH, RETREAT, STROKE, Move, MotionScript
 from gsc.world.poses import Pose, from_yaw
-from gsc.world.primitives.base import Primitive, at_height, collisions, lift_first
+from gsc.world.primitives.base import Primitive, at_height, collisions, travel
 from gsc.world.scene import Scene
 from gsc.world.sim import Record, moved
 from gsc.world.symbolic import SymbolicState
@@ -32,8 +32,9 @@ HEAD_OUTER_X = O.HOOK_HEAD_X + O.HOOK_RADIUS  # 0.20: the head's outside face
 CONTACT_GAP = 0.025  # the heuristic sets the head down this far from the object
 MIN_PROGRESS = 0.01  # the object must move at least this far in the stroke's direction
 RACK_STILL = 0.02  # push: the rack may not move more than this
-PULL_TARGET_RADIUS = 0.55  # the heuristic pulls objects in to about this radius
-THETA = math.pi / 8  # the heuristic's hook yaw offset
+PULL_TARGET_RADIUS = 0.52  # the heuristic pulls objects in to about this radius (the hook's tail stays clear of the base)
+PULL_THETA = 0.0  # the heuristic's hook yaw offset for a pull
+PUSH_THETA = 0.0  # a push goes square: the head has to pass between the rack's legs
 
 
 class HookStroke(Primitive):
@@ -41,6 +42,7 @@ class HookStroke(Primitive):
 
     param_names = ("r", "d", "y", "theta")
     direction: int
+    theta: float  # the heuristic's theta
 
     def symbolic_check(self, state: SymbolicState, args) -> str | None:
         hook = args[1]
@@ -65,15 +67,18 @@ class HookStroke(Primitive):
         orientation = from_yaw(frame.yaw)
         return Pose.make(start, orientation), Pose.make(start + d * radial, orientation)
 
+    withdraws: bool = False  # slide back to the start before lifting (a push ends with the head under the rack)
+
     def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
         offset = scene.grasp.offset.inverse()
         start, end = (p * offset for p in self.hook_poses(scene, args[0], physical))
+        leave = start if self.withdraws else end
         cmds = [
-            *lift_first(scene),
-            Move(at_height(start, O.LIFT_Z), TRANSIT),
+            *travel(scene, at_height(start, O.LIFT_Z)),
             Move(start, APPROACH),
             Move(end, STROKE),
-            Move(at_height(end, O.LIFT_Z), RETREAT),
+            *([Move(start, RETREAT)] if self.withdraws else []),
+            Move(at_height(leave, O.LIFT_Z), RETREAT),
         ]
         return MotionScript(self.name, tuple(args), tuple(cmds))
 
@@ -96,11 +101,14 @@ class HookStroke(Primitive):
 
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
         o = scene.get(args[0])
-        radial = np.array(o.pose.position[:2]) / max(P.radius(o), 1e-9)
-        depth = P.footprint(o).extent_along(radial)  # half the object's extent along the stroke
+        heading = self.radial_frame(scene, args[0], self.theta).yaw
+        depth = P.footprint(o).extent_along((np.cos(heading), np.sin(heading)))  # half the object along the hook's axis
         r = self.reach(depth)
         d = self.distance(scene, args)
-        return self.unscale((r, d, 0.0, THETA))
+        return self.unscale((r, d, self.lateral(scene, args), self.theta))
+
+    def lateral(self, scene: Scene, args) -> float:
+        return 0.0
 
 
 class Pull(HookStroke):
@@ -110,6 +118,7 @@ class Pull(HookStroke):
     high = (0.0, -0.1, 0.05, math.pi / 2)
     moves = (0, 1)
     direction = -1
+    theta = PULL_THETA
 
     def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
         return state.moved(args[0], beyond=False)
@@ -135,6 +144,8 @@ class Push(HookStroke):
     high = (-0.2, 0.4, 0.05, math.pi / 2)
     moves = (0, 1)
     direction = 1
+    withdraws = True
+    theta = PUSH_THETA
 
     def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
         return state.moved(args[0], under=True, beyond=args[2] in state.beyond)
@@ -151,6 +162,12 @@ class Push(HookStroke):
     @staticmethod
     def reach(depth: float) -> float:
         return -(depth + CONTACT_GAP + HEAD_OUTER_X)  # the head's outside face just in front of the object
+
+    def lateral(self, scene: Scene, args) -> float:
+        """Shift the head sideways onto the rack's centre line: it is 0.20 wide and the opening 0.30."""
+        frame = self.radial_frame(scene, args[0], self.theta)
+        local = frame.inverse().transform(scene.get(args[2]).pose.position)
+        return float(np.clip(local[1], self.low[2], self.high[2]))
 
     @staticmethod
     def distance(scene: Scene, args) -> float:

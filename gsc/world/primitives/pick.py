@@ -11,11 +11,12 @@ import math
 
 import numpy as np
 
+from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, TRANSIT, Gripper, Move, MotionScript
-from gsc.world.poses import Pose, top_down
-from gsc.world.primitives.base import Primitive, at_height, collisions, lift_first
+from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
+from gsc.world.poses import Pose, heading, top_down
+from gsc.world.primitives.base import Primitive, at_height, collisions, travel
 from gsc.world.robot import MAX_WIDTH, canonical_gripper_yaw
 from gsc.world.scene import Scene
 from gsc.world.sim import Record
@@ -71,9 +72,8 @@ class Pick(Primitive):
         above = at_height(grasp, O.LIFT_Z)
         width = self._width(scene.get(args[0]).size, physical[3])
         cmds = [
-            *lift_first(scene),
             Gripper("open", MAX_WIDTH),
-            Move(above, TRANSIT),
+            *travel(scene, above),
             Move(grasp, APPROACH),
             Gripper("grasp", width),
             Move(above, RETREAT),
@@ -99,15 +99,35 @@ class Pick(Primitive):
         return None
 
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        """Fingers 2.5 cm down from the top; of the grasps that fit, the one leaving the hand most room.
+
+        A box is grasped at its centre across a side narrower than the open fingers; the hook at a
+        point along the back half of its handle, fingers across it.
+        """
         o = scene.get(args[0])
         top = O.top_offset(o.kind, o.size)
         z = float(np.clip(top - FINGER_DEPTH, self.low[2], self.high[2]))
         if o.kind == "hook":
-            x, y, yaw = HOOK_GRASP_X, O.HOOK_HANDLE_Y, 0.0
+            candidates = [(x, O.HOOK_HANDLE_Y, 0.0) for x in HOOK_GRASP_XS]
         else:
-            x, y = 0.0, 0.0
-            yaw = 0.0 if o.size[1] <= o.size[0] else math.pi / 2  # close across the narrower side
-        return self.unscale((x, y, z, yaw))
+            candidates = [(0.0, 0.0, yaw) for yaw in (0.0, math.pi / 2) if self._width(o.size, yaw) <= MAX_WIDTH - 0.01]
+            candidates = candidates or [(0.0, 0.0, 0.0 if o.size[1] <= o.size[0] else math.pi / 2)]
+        # enough room is enough: among grasps with HAND_ROOM to spare, the preferred point (yaw 0 for a box)
+        best = max(candidates, key=lambda c: (min(self._hand_room(scene, args[0], c, z), HAND_ROOM), -abs(c[0] - HOOK_GRASP_PREFERRED) - abs(c[2])))
+        return self.unscale((best[0], best[1], z, best[2]))
+
+    def _hand_room(self, scene: Scene, obj: str, grasp, z: float) -> float:
+        """Distance from the hand's footprint at this grasp to the nearest other object."""
+        pose = self.grasp_pose(scene, obj, np.array([*grasp[:2], z, grasp[2]]))
+        hand = F.Rect(tuple(pose.position[:2]), (HAND_HALF_DEPTH, HAND_HALF_SPAN), heading(pose.orientation))
+        others = [o for o in scene.objects if o.name != obj and not P.on(scene, o.name, obj)]
+        return min((min(F.distance(hand, r) for r in P.shapes(o)) for o in others), default=1.0)
 
 
-HOOK_GRASP_X = 0.0  # the heuristic grasps the middle of the handle
+# Where along the handle (hook frame x) the heuristic grasps: behind its middle, because in a pull the
+# object sits just inside the head and a hand nearer the head would come down on it.
+HOOK_GRASP_XS = tuple(np.linspace(-0.15, 0.0, 6))
+HOOK_GRASP_PREFERRED = -0.05
+HAND_HALF_SPAN = 0.105  # the Panda hand seen from above: 0.21 m along the finger axis ...
+HAND_HALF_DEPTH = 0.03  # ... by 0.06 m across it
+HAND_ROOM = 0.03  # clearance around the hand that counts as enough

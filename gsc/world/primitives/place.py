@@ -14,12 +14,11 @@ import math
 
 import numpy as np
 
-from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, TRANSIT, Gripper, Move, MotionScript
+from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose, from_yaw
-from gsc.world.primitives.base import Primitive, at_height, collisions, lift_first
+from gsc.world.primitives.base import Primitive, at_height, collisions, travel
 from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import Scene
 from gsc.world.sim import Record
@@ -28,9 +27,11 @@ from gsc.world.symbolic import SymbolicState
 RELEASE_Z = 0.01  # the heuristic lets go this far above the target
 RACK_X = (-O.RACK_SIZE[0] / 2, O.RACK_SIZE[0] / 2)
 RACK_Y = (-O.RACK_SIZE[1] / 2, O.RACK_SIZE[1] / 2)
-TABLE_REGION_X = (0.40, 0.64)  # where the heuristic puts things on the table (inside the workspace)
-TABLE_REGION_Y = (-0.30, 0.30)
-MAX_TRIES = 30
+TABLE_REGION_X = (0.40, 0.66)  # where the heuristic puts an object's centre on the table ...
+TABLE_REGION_Y = (-0.38, 0.38)
+TABLE_REGION_RADIUS = 0.66  # ... inside the workspace
+RACK_MARGIN = 0.01  # and on a rack, this far inside its edges
+MAX_TRIES = 80
 
 
 class Place(Primitive):
@@ -74,8 +75,7 @@ class Place(Primitive):
         hand = self.object_pose(scene, obj, target, physical) * scene.grasp.offset.inverse()
         above = at_height(hand, max(O.LIFT_Z, hand.position[2]))
         cmds = [
-            *lift_first(scene),
-            Move(above, TRANSIT),
+            *travel(scene, above),
             Move(hand, APPROACH),
             Gripper("open", MAX_WIDTH),
             Move(above, RETREAT),
@@ -96,38 +96,43 @@ class Place(Primitive):
         return None
 
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
-        """A free spot on the target (found by rejection sampling), released just above it, yaw 0."""
+        """The clearest of a few random spots on the target, released just above it, yaw 0."""
         obj, target = args
         o, t = scene.get(obj), scene.get(target)
-        (x0, x1), (y0, y1) = self.footprint_range(scene, target)
-        if t.kind != "rack":
+        if t.kind == "rack":
+            (x0, x1), (y0, y1) = RACK_X, RACK_Y
+            hx, hy = o.size[0] / 2 + RACK_MARGIN, o.size[1] / 2 + RACK_MARGIN
+            x0, x1, y0, y1 = x0 + hx, x1 - hx, y0 + hy, y1 - hy
+        else:
             (x0, x1), (y0, y1) = TABLE_REGION_X, TABLE_REGION_Y
-        hx, hy = o.size[0] / 2, o.size[1] / 2
-        margin = 0.01
-        best = None
+        best, best_gap = None, -np.inf
         for _ in range(MAX_TRIES):
-            x = rng.uniform(x0 + hx + margin, x1 - hx - margin) if x1 - x0 > 2 * (hx + margin) else 0.5 * (x0 + x1)
-            y = rng.uniform(y0 + hy + margin, y1 - hy - margin) if y1 - y0 > 2 * (hy + margin) else 0.5 * (y0 + y1)
-            params = self._normalise(scene, target, x, y, RELEASE_Z, 0.0)
-            best = params
-            if self._spot_is_free(scene, obj, target, params):
+            x, y = rng.uniform(x0, max(x0, x1)), rng.uniform(y0, max(y0, y1))
+            if t.kind != "rack" and math.hypot(x, y) > TABLE_REGION_RADIUS:
+                continue
+            params = self.params_at(scene, target, x, y, RELEASE_Z, 0.0)
+            gap = self.room(scene, obj, target, params)
+            if gap > best_gap:
+                best, best_gap = params, gap
+            if gap >= 0.0:
                 break
-        return best
+        return best if best is not None else self.params_at(scene, target, 0.5 * (x0 + x1), 0.5 * (y0 + y1), RELEASE_Z, 0.0)
 
-    def _normalise(self, scene: Scene, target: str, x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    def params_at(self, scene: Scene, target: str, x: float, y: float, z: float, yaw: float) -> np.ndarray:
         (x0, x1), (y0, y1) = self.footprint_range(scene, target)
         u = 2.0 * (x - x0) / (x1 - x0) - 1.0
         v = 2.0 * (y - y0) / (y1 - y0) - 1.0
         return np.clip(np.array([u, v, *self.unscale((0.0, 0.0, z, yaw))[2:]]), -1.0, 1.0)
 
-    def _spot_is_free(self, scene: Scene, obj: str, target: str, params: np.ndarray) -> bool:
+    def room(self, scene: Scene, obj: str, target: str, params: np.ndarray) -> float:
+        """How much room the placed object has: its smallest distance to another object minus the gap it needs."""
         pose = self.object_pose(scene, obj, target, self.scale(params))
         placed = scene.with_pose(obj, pose).replace(grasp=None)
-        here = P.footprint(placed.get(obj))
+        here = placed.get(obj)
+        worst = np.inf
         for other in placed.objects:
             if other.name in (obj, target):
                 continue
-            gap = 0.10 if other.kind == "rack" or other.kind == "hook" else 0.04
-            if F.distance(here, P.footprint(other)) < gap:
-                return False
-        return True
+            gap = 0.10 if {"rack", "hook"} & {other.kind, here.kind} else 0.04
+            worst = min(worst, P.clearance(here, other) - gap)
+        return worst

@@ -1,0 +1,95 @@
+"""`gsc world check`: primitive success, task sampling, oracle success and physics speed, measured.
+
+- primitives: the heuristic action (no noise) of each variant on `seeds` scenes drawn by
+  `skill_scenes` (they meet the primitive's preconditions; hook strokes get a clear corridor);
+- tasks: `valid_scenes` is the fraction of `seeds` seeds whose sampled scene meets the initial
+  predicates, passes skeleton validation and stays put when simulated for half a second;
+  `oracle_success` the oracle's success over `oracle_seeds` seeds;
+- primitives_per_second: primitive executions (reset, physics, judgement) per second of wall time
+  in this one process, so on one core.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from gsc.world import predicates as P
+from gsc.world.oracle import solve
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import Scene
+from gsc.world.sim import TableWorld, moved
+from gsc.world.skeleton import SkeletonError, validate
+from gsc.world.skill_scenes import VARIANTS, sample_skill_scene
+from gsc.world.layout import SamplingError
+from gsc.world.tasks import TASKS, sample_scene
+
+SETTLE_S = 0.5
+SETTLE_TOLERANCE = (0.01, np.radians(2.0))
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    seeds: int = 100
+    oracle_seeds: int = 20
+    seed: int = 0
+
+
+def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
+    world.reset(scene)
+    world.settle(SETTLE_S)
+    after = world.read()
+    return all(
+        d <= SETTLE_TOLERANCE[0] and a <= SETTLE_TOLERANCE[1]
+        for d, a in (moved(o.pose, after.get(o.name).pose) for o in scene.objects)
+    )
+
+
+def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dict:
+    bar = tqdm(total=len(VARIANTS) * config.seeds + len(TASKS) * (config.seeds + config.oracle_seeds),
+               desc="world check", file=sys.stderr, disable=not progress)
+    report: dict = {"primitives": {}, "tasks": {}}
+    executions, seconds = 0, 0.0
+    with TableWorld() as world:
+        for i, variant in enumerate(VARIANTS):
+            rng = np.random.default_rng([config.seed, i])
+            successes = 0
+            for _ in range(config.seeds):
+                ss = sample_skill_scene(variant, world, rng)
+                prim = PRIMITIVES[ss.primitive]
+                params = prim.heuristic(ss.scene, ss.args, rng)
+                start = time.perf_counter()
+                out = prim.execute(world, ss.scene, ss.args, params)
+                seconds += time.perf_counter() - start
+                executions += 1
+                successes += out.success
+                bar.update()
+            report["primitives"][variant] = successes / config.seeds
+        for name, task in TASKS.items():
+            valid = 0
+            for seed in range(config.seeds):
+                try:
+                    scene = sample_scene(task, seed)
+                    validate(task.skeleton, scene)
+                    valid += not P.failing(scene, task.initial) and scene_stays_put(world, scene)
+                except (SamplingError, SkeletonError):
+                    pass
+                bar.update()
+            solved = 0
+            for seed in range(config.oracle_seeds):
+                scene = sample_scene(task, seed)
+                start = time.perf_counter()
+                result = solve(scene, task.skeleton, task.goal, world, np.random.default_rng([config.seed, seed]))
+                seconds += time.perf_counter() - start
+                executions += result.executions
+                solved += result.success
+                bar.update()
+            report["tasks"][name] = {"valid_scenes": valid / config.seeds, "oracle_success": solved / config.oracle_seeds}
+    bar.close()
+    report["primitives_per_second"] = executions / seconds
+    report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed}
+    return report
