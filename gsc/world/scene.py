@@ -128,7 +128,7 @@ class Scene:
 
     @staticmethod
     def from_json(data: Any) -> "Scene":
-        r = _Reader(data, "scene")
+        r = _Reader(data, "")
         schema = r.get("schema", int, default=SCHEMA_VERSION)
         if schema != SCHEMA_VERSION:
             raise SceneError("schema", f"version {schema} is not supported (this code reads {SCHEMA_VERSION})")
@@ -162,17 +162,20 @@ class _Reader:
 
     def __init__(self, data: Any, path: str):
         if not isinstance(data, dict):
-            raise SceneError(path, f"expected an object, got {type(data).__name__}")
+            raise SceneError(path or "<scene>", f"expected an object, got {type(data).__name__}")
         self.data, self.path = data, path
+
+    def field(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
 
     def get(self, key: str, kind, default: Any = ...):
         if key not in self.data:
             if default is ...:
-                raise SceneError(f"{self.path}.{key}", "missing")
+                raise SceneError(self.field(key), "missing")
             return default
         value = self.data[key]
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise SceneError(f"{self.path}.{key}", f"expected {_kind_name(kind)}, got {value!r}")
+            raise SceneError(self.field(key), f"expected {_kind_name(kind)}, got {value!r}")
         return value
 
     def vector(self, key: str, n: int, default: Any = ...) -> tuple[float, ...]:
@@ -180,16 +183,16 @@ class _Reader:
         if value is default:
             return tuple(default)
         if len(value) != n or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise SceneError(f"{self.path}.{key}", f"expected {n} numbers, got {value!r}")
+            raise SceneError(self.field(key), f"expected {n} numbers, got {value!r}")
         return tuple(float(v) for v in value)
 
     def pose(self) -> Pose:
         p = self.vector("position", 3)
         q = self.vector("orientation", 4, default=(1.0, 0.0, 0.0, 0.0))
-        _finite(f"{self.path}.position", p)
-        _finite(f"{self.path}.orientation", q)
+        _finite(self.field("position"), p)
+        _finite(self.field("orientation"), q)
         if np.linalg.norm(q) < 1e-6:
-            raise SceneError(f"{self.path}.orientation", "quaternion has zero length")
+            raise SceneError(self.field("orientation"), "quaternion has zero length")
         return Pose.make(p, q)
 
 

@@ -89,6 +89,12 @@ class Primitive(ABC):
 
     # --- provided by each primitive ---------------------------------------------------------------
 
+    collision_words = "collided with"  # how a contact on the way down is reported
+
+    def may_touch(self, args) -> set[str]:
+        """What the robot and its load may touch on the way down (the table always)."""
+        return set()
+
     @abstractmethod
     def symbolic_check(self, state: SymbolicState, args) -> str | None:
         """Why the step cannot run in this symbolic state, or None."""
@@ -132,8 +138,12 @@ class Primitive(ABC):
         after = world.read()
         if world.lost:
             return Outcome(False, f"physics blew up: {', '.join(world.lost)} left the world", after, script, record)
-        reason = reach_failure(record) or self.judge(scene, after, record, args, physical)
-        reason = reason or disturbance(scene, after, keep=args)
+        reason = (
+            collisions(record, "approach", self.may_touch(args), self.collision_words)
+            or reach_failure(record)
+            or self.judge(scene, after, record, args, physical)
+            or disturbance(scene, after, keep=args)
+        )
         return Outcome(reason is None, reason or "", after, script, record)
 
 
@@ -158,9 +168,9 @@ def disturbance(before: Scene, after: Scene, keep) -> str | None:
     return None
 
 
-def collisions(record: Record, phase: str, allowed) -> str | None:
+def collisions(record: Record, phase: str, allowed, words: str = "collided with") -> str | None:
     hit = sorted(record.touched(phase) - set(allowed))
-    return f"collided with {', '.join(hit)} during the {phase}" if hit else None
+    return f"{words} {', '.join(hit)} during the {phase}" if hit else None
 
 
 def lift_first(scene: Scene) -> list[Move]:

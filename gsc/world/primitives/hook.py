@@ -20,7 +20,7 @@ from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.motion import APPROACH, RETREAT, STROKE, Move, MotionScript
 from gsc.world.poses import Pose, from_yaw
-from gsc.world.primitives.base import Primitive, at_height, collisions, travel
+from gsc.world.primitives.base import Primitive, at_height, travel
 from gsc.world.scene import Scene
 from gsc.world.sim import Record, moved
 from gsc.world.symbolic import SymbolicState
@@ -82,11 +82,10 @@ class HookStroke(Primitive):
         ]
         return MotionScript(self.name, tuple(args), tuple(cmds))
 
+    collision_words = "the hook came down on"
+
     def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
         obj, hook = args[0], args[1]
-        hit = collisions(record, "approach", allowed=())
-        if hit:
-            return hit.replace("collided with", "the hook came down on")
         if after.held != hook:
             return f"{hook} slipped out of the hand"
         if not P.upright(after, obj):

@@ -16,7 +16,7 @@ from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose, heading, top_down
-from gsc.world.primitives.base import Primitive, at_height, collisions, travel
+from gsc.world.primitives.base import Primitive, at_height, travel
 from gsc.world.robot import MAX_WIDTH, canonical_gripper_yaw
 from gsc.world.scene import Scene
 from gsc.world.sim import Record
@@ -85,11 +85,11 @@ class Pick(Primitive):
         """The object's width between the fingers (they close along the object's y turned by yaw)."""
         return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
 
+    def may_touch(self, args) -> set[str]:
+        return {args[0]}
+
     def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
         (obj,) = args
-        hit = collisions(record, "approach", allowed={obj})
-        if hit:
-            return hit
         if record.grasp_failure:
             return f"grasp failed: {record.grasp_failure}"
         if after.held != obj:

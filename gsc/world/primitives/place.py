@@ -18,7 +18,7 @@ from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose, from_yaw
-from gsc.world.primitives.base import Primitive, at_height, collisions, travel
+from gsc.world.primitives.base import Primitive, at_height, travel
 from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import Scene
 from gsc.world.sim import Record
@@ -82,11 +82,11 @@ class Place(Primitive):
         ]
         return MotionScript(self.name, tuple(args), tuple(cmds))
 
+    def may_touch(self, args) -> set[str]:
+        return {args[1]}
+
     def judge(self, before: Scene, after: Scene, record: Record, args, physical: np.ndarray) -> str | None:
         obj, target = args
-        hit = collisions(record, "approach", allowed={target})
-        if hit:
-            return hit
         if after.held == obj:
             return f"{obj} is still in the hand"
         if not P.upright(after, obj):

@@ -1,0 +1,118 @@
+"""Each primitive executed with real physics: heuristic success, and the failure paths."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gsc.world import predicates as P
+from gsc.world.motion import MotionScript
+from gsc.world.poses import Pose
+from gsc.world.primitives import PRIMITIVES, PrimitiveError
+from gsc.world.scene import Scene, make_object, resting_pose
+
+PICK, PLACE, PULL, PUSH = (PRIMITIVES[n] for n in ("pick", "place", "pull", "push"))
+
+
+def at(name, x, y, yaw=0.0):
+    o = make_object(name, Pose())
+    return make_object(name, resting_pose(o.kind, o.size, x, y, yaw))
+
+
+def polar(name, r, azimuth, yaw=0.0):
+    return at(name, r * math.cos(azimuth), r * math.sin(azimuth), yaw)
+
+
+def run(world, prim, scene, args, params=None):
+    params = prim.heuristic(scene, args, np.random.default_rng(0)) if params is None else params
+    return prim.execute(world, scene, args, params)
+
+
+def test_pick_and_place_a_box(world):
+    scene = Scene((at("red_box", 0.5, 0.1, 0.3), at("hook", 0.45, -0.25)))
+    out = run(world, PICK, scene, ("red_box",))
+    assert out.success, out.reason
+    assert out.scene.held == "red_box" and out.scene.get("red_box").pose.position[2] > 0.25
+    assert [c.__class__.__name__ for c in out.script.commands].count("Gripper") == 2
+    placed = run(world, PLACE, out.scene, ("red_box", "table"))
+    assert placed.success, placed.reason
+    assert P.on(placed.scene, "red_box", "table") and placed.scene.held is None
+
+
+def test_place_on_the_rack(world):
+    scene = Scene((at("rack", 0.55, 0.2, math.atan2(0.2, 0.55)), at("yellow_box", 0.5, -0.15)))
+    held = run(world, PICK, scene, ("yellow_box",))
+    out = run(world, PLACE, held.scene, ("yellow_box", "rack"))
+    assert out.success, out.reason
+    assert P.on(out.scene, "yellow_box", "rack")
+
+
+def test_pull_brings_a_far_box_into_the_workspace(world):
+    scene = Scene((polar("yellow_box", 0.73, 0.3, 0.5), at("hook", 0.42, -0.1)))
+    assert not P.inworkspace(scene, "yellow_box")
+    held = run(world, PICK, scene, ("hook",))
+    assert held.success, held.reason
+    out = run(world, PULL, held.scene, ("yellow_box", "hook"))
+    assert out.success, out.reason
+    assert P.inworkspace(out.scene, "yellow_box") and out.scene.held == "hook"
+
+
+def test_push_puts_a_box_under_the_rack(world):
+    scene = Scene((polar("rack", 0.78, 0.1, 0.1), polar("cyan_box", 0.58, 0.1), at("hook", 0.45, -0.25)))
+    held = run(world, PICK, scene, ("hook",))
+    out = run(world, PUSH, held.scene, ("cyan_box", "hook", "rack"))
+    assert out.success, out.reason
+    assert P.under(out.scene, "cyan_box", "rack")
+    assert out.scene.get("rack").pose.distance(scene.get("rack").pose)[0] < 0.02
+
+
+def test_bad_parameters_are_refused(world):
+    scene = Scene((at("red_box", 0.5, 0.1),))
+    with pytest.raises(PrimitiveError, match="finite"):
+        PICK.execute(world, scene, ("red_box",), [0.0, float("nan"), 0.0, 0.0])
+    with pytest.raises(PrimitiveError, match="4 parameters"):
+        PICK.execute(world, scene, ("red_box",), [0.0, 0.0])
+    with pytest.raises(PrimitiveError, match="no object named"):
+        PICK.execute(world, scene, ("ghost",), [0.0] * 4)
+
+
+def test_preconditions_fail_without_moving_anything(world):
+    scene = Scene((polar("red_box", 0.75, 0.0),))
+    out = PICK.execute(world, scene, ("red_box",), [0.0] * 4)
+    assert not out.success and out.reason.startswith("precondition") and out.scene is scene
+    out = PULL.execute(world, Scene((polar("red_box", 0.75, 0.0), at("hook", 0.45, -0.2))), ("red_box", "hook"), [0.0] * 4)
+    assert not out.success and "needs hook in the hand" in out.reason
+
+
+def test_a_grasp_beside_the_box_closes_on_nothing(world):
+    scene = Scene((at("red_box", 0.5, 0.1),))
+    params = PICK.unscale((0.2, 0.1, 0.0, 0.0))  # 20 cm off along x, 10 cm along y
+    out = PICK.execute(world, scene, ("red_box",), params)
+    assert not out.success and "closed on nothing" in out.reason
+
+
+def test_placing_onto_another_box_is_a_collision(world):
+    scene = Scene((at("red_box", 0.5, 0.1), at("blue_box", 0.55, -0.2)))
+    held = run(world, PICK, scene, ("red_box",))
+    x, y = 0.55, -0.2  # right on top of the blue box
+    params = PLACE.params_at(held.scene, "table", x, y, 0.0, 0.0)
+    out = PLACE.execute(world, held.scene, ("red_box", "table"), params)
+    assert not out.success
+    assert "blue_box" in out.reason
+
+
+def test_motion_script_json_round_trip(world):
+    scene = Scene((at("red_box", 0.5, 0.1),))
+    script = PICK.compile(scene, ("red_box",), PICK.scale(PICK.heuristic(scene, ("red_box",), np.random.default_rng(0))))
+    again = MotionScript.from_json(script.to_json())
+    assert again.to_json() == script.to_json()
+    with pytest.raises(ValueError, match="phase"):
+        MotionScript.from_json({**script.to_json(), "commands": [{"move": script.to_json()["commands"][1]["move"], "phase": "dance", "speed": 1}]})
+
+
+def test_scale_maps_the_reference_ranges():
+    assert np.allclose(PULL.scale([-1, -1, -1, -1]), [-0.2, -0.4, -0.05, -math.pi / 2])
+    assert np.allclose(PUSH.scale([1, 1, 1, 1]), [-0.2, 0.4, 0.05, math.pi / 2])
+    assert np.allclose(PICK.scale([-1, 1, 0, 1]), [-0.2, 0.1, 0.0, 3 * math.pi / 4])
+    p = np.array([0.3, -0.2, 0.9, -0.5])
+    assert np.allclose(PICK.unscale(PICK.scale(p)), p)
