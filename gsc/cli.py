@@ -47,6 +47,29 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
     check.set_defaults(func=_world_check)
 
 
+# --- gsc collect ------------------------------------------------------------------------------
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from gsc.data.collect import CollectConfig, collect
+
+    config = CollectConfig(skill=args.skill, successes=args.successes, workers=args.workers, out=args.out,
+                           seed=args.seed, shard_size=args.shard_size)
+    _write_json(None, collect(config))
+    return 0
+
+
+def _add_collect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("collect", help="random-agent data for one skill, in resumable shards")
+    p.add_argument("--skill", required=True, choices=["pick", "place", "pull", "push"])
+    p.add_argument("--successes", type=int, default=5000)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", default="data")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--shard-size", type=int, default=50)
+    p.set_defaults(func=_collect)
+
+
 # --- gsc toy ------------------------------------------------------------------------------------
 
 
@@ -70,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gsc", description="Generative Skill Chaining")
     sub = parser.add_subparsers(dest="cmd", required=True)
     _add_world(sub)
+    _add_collect(sub)
     _add_toy(sub)
     return parser
 

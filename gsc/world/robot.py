@@ -28,6 +28,8 @@ FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 FINGER_FORCE = 40.0
 MAX_WIDTH = 0.08
 CONTROL_EVERY = 2
+POSITION_GAIN = 1.0  # PyBullet's position-motor gains; softer gains let the tool lag by centimetres
+VELOCITY_GAIN = 1.0
 TOOL_YAW_AT_ZERO = math.pi / 4  # tool yaw minus the arm's azimuth when joint 7 is at zero
 
 
@@ -100,7 +102,7 @@ class Panda:
         pb.setJointMotorControlArray(
             self.body, ARM, pb.POSITION_CONTROL, targetPositions=list(q),
             targetVelocities=list(qdot if qdot is not None else np.zeros(7)), forces=FORCES,
-            positionGains=[0.2] * 7, velocityGains=[1.0] * 7, physicsClientId=self.c,
+            positionGains=[POSITION_GAIN] * 7, velocityGains=[VELOCITY_GAIN] * 7, physicsClientId=self.c,
         )
 
     def grip(self, width: float, force: float = FINGER_FORCE) -> None:

@@ -24,6 +24,7 @@ SETTLE_S = 0.3
 REACH_TOL = 0.01  # m: a move whose end the tool misses by more is "unreachable"
 TRANSIT_TOL = 0.04
 REST_CHECK_STEPS = 8
+MAX_GRASP_OFFSET = 0.3  # a held object farther from the tool than this has been torn out of the grasp
 FRICTION = {"box": 0.6, "hook": 0.4, "rack": 0.9, "table": 0.5}
 
 
@@ -172,7 +173,11 @@ class TableWorld:
         grasp = None
         if self._held is not None:
             held = next(o for o in objs if o.name == self._held)
-            grasp = Grasp(self._held, tool.inverse() * held.pose)
+            offset = tool.inverse() * held.pose
+            if np.linalg.norm(offset.position) > MAX_GRASP_OFFSET:  # torn out of the hand: it was dropped
+                self._release()
+            else:
+                grasp = Grasp(self._held, offset)
         width = min(max(self.robot.width(), 0.0), GRIPPER_OPEN)
         return Scene(tuple(objs), tool, tuple(float(v) for v in self.robot.joints()), width, grasp)
 

@@ -8,6 +8,7 @@ sampler runs a heuristic pick in the simulator first.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,7 +16,9 @@ import numpy as np
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.layout import SamplingError, sample_layout
+from gsc.world.poses import Pose, top_down
 from gsc.world.primitives import PRIMITIVES
+from gsc.world.robot import canonical_gripper_yaw
 from gsc.world.scene import Scene
 from gsc.world.sim import TableWorld
 from gsc.world.symbolic import SymbolicState
@@ -25,6 +28,7 @@ SKILL_VARIANTS = {"pick": ("pick_box", "pick_hook"), "place": ("place_table", "p
 BOXES = tuple(O.BOX_SIZES)
 PICK_TRIES = 6
 LAYOUT_TRIES = 50
+START_X, START_Y = (0.30, 0.60), (-0.35, 0.35)  # where the robot waits at lift height when a skill starts
 CORRIDOR_BACK = 0.45  # a hook stroke sweeps from this far inside the object ...
 CORRIDOR_OUT = 0.25  # ... to this far beyond it, along the object's radial line,
 CORRIDOR_HALF_WIDTH = 0.22  # this wide on either side: the head, the handle, the hand across it and a margin
@@ -95,6 +99,7 @@ def sample_skill_scene(variant: str, world: TableWorld, rng: np.random.Generator
             continue
         if primitive in ("pull", "push") and not _corridor_clear(scene, args):
             continue
+        scene = scene.replace(tool=_start_pose(rng), joints=None)  # mid-task skills start wherever the last one ended
         if held is not None:
             scene = _pick_up(world, scene, held, rng)
             if scene is None:
@@ -104,6 +109,12 @@ def sample_skill_scene(variant: str, world: TableWorld, rng: np.random.Generator
             continue
         return SkillScene(variant, primitive, args, scene)
     raise SamplingError(f"could not make a {variant} scene in {LAYOUT_TRIES} layouts")
+
+
+def _start_pose(rng: np.random.Generator) -> Pose:
+    """The tool at lift height above a random spot of the workspace, pointing down."""
+    x, y = rng.uniform(*START_X), rng.uniform(*START_Y)
+    return Pose.make((x, y, O.LIFT_Z), top_down(canonical_gripper_yaw(rng.uniform(-math.pi, math.pi), math.atan2(y, x))))
 
 
 def _corridor_clear(scene: Scene, args) -> bool:

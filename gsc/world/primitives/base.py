@@ -10,13 +10,15 @@ import numpy as np
 
 from gsc.world import objects as O
 from gsc.world.motion import RETREAT, TRANSIT, Move, MotionScript
-from gsc.world.poses import Pose, wrap_angle
+from gsc.world.poses import Pose, from_yaw, heading, multiply, wrap_angle
+from gsc.world.robot import TOOL_YAW_AT_ZERO
 from gsc.world.scene import Scene
 from gsc.world.sim import Record, TableWorld, moved
 from gsc.world.symbolic import SymbolicState
 
 ARC_STEP = 0.5  # rad of azimuth between via points of a transit
 ARC_MIN_RADIUS = 0.40  # m: transits keep this far from the base axis
+WRIST_STEP = math.pi / 3  # rad of heading change between via points
 DISTURB_TRANSLATION = 0.05  # an object that is not an argument may not move more than this (m) ...
 DISTURB_ROTATION = math.radians(5.0)  # ... or turn more than this
 HEURISTIC_NOISE = 0.05  # std of the noise added to heuristic actions, in normalised units
@@ -184,24 +186,27 @@ def lift_first(scene: Scene) -> list[Move]:
 def travel(scene: Scene, goal: Pose) -> list[Move]:
     """From wherever the tool is to `goal` (at lift height) through free space.
 
-    Far-apart poses are joined by an arc around the robot's base (via points every ARC_STEP of
-    azimuth, never closer to the base axis than ARC_MIN_RADIUS): a straight line between the two
-    sides of the table would pass next to the base axis, where the arm cannot follow it.
+    Two things a straight line gets wrong are avoided with explicit via points:
+    - far-apart poses are joined by an arc around the robot's base (never closer to its axis than
+      ARC_MIN_RADIUS): a line between the two sides of the table passes next to the base axis;
+    - the wrist turns the way that stays inside joint 7's range: the heading is interpolated in
+      "wrist coordinates" (heading minus the arm's azimuth minus pi/4, about joint 7's angle),
+      where the shortest rotation could run into the joint limit.
     """
     moves = lift_first(scene)
     start = moves[-1].pose if moves else scene.tool
     a0, a1 = (math.atan2(p.position[1], p.position[0]) for p in (start, goal))
     r0, r1 = (math.hypot(p.position[0], p.position[1]) for p in (start, goal))
     turn = wrap_angle(a1 - a0)
-    n = int(abs(turn) // ARC_STEP)
-    q0, q1 = np.asarray(start.orientation), np.asarray(goal.orientation)
-    if np.dot(q0, q1) < 0:
-        q1 = -q1
+    w0, w1 = (wrap_angle(heading(p.orientation) - a - TOOL_YAW_AT_ZERO) for p, a in ((start, a0), (goal, a1)))
+    spin = turn + (w1 - w0)  # heading change: the arm's turn plus the wrist's, never across the wrist's +-pi
+    n = max(int(abs(turn) // ARC_STEP), int(abs(spin) // WRIST_STEP))
     for k in range(1, n + 1):
         s = k / (n + 1)
         a, r = a0 + s * turn, max(ARC_MIN_RADIUS, r0 + s * (r1 - r0))
         z = start.position[2] + s * (goal.position[2] - start.position[2])
-        moves.append(Move(Pose.make((r * math.cos(a), r * math.sin(a), z), q0 + s * (q1 - q0)), TRANSIT))
+        orientation = multiply(from_yaw(s * spin), start.orientation)  # turn about world z only
+        moves.append(Move(Pose.make((r * math.cos(a), r * math.sin(a), z), orientation), TRANSIT))
     moves.append(Move(goal, TRANSIT))
     return moves
 

@@ -29,7 +29,8 @@ SLIDE_Z = O.HOOK_SIZE[2] / 2 + 0.005  # the hook's origin height while sliding: 
 HEAD_CENTRE_Y = sum(O.HOOK_HEAD_Y) / 2  # 0.01: the middle of the head in the hook frame
 HEAD_INNER_X = O.HOOK_HEAD_X - O.HOOK_RADIUS  # 0.16: the head's face towards the handle
 HEAD_OUTER_X = O.HOOK_HEAD_X + O.HOOK_RADIUS  # 0.20: the head's outside face
-CONTACT_GAP = 0.025  # the heuristic sets the head down this far from the object
+PULL_GAP = 0.025  # the heuristic sets the head down this far behind the object in a pull ...
+PUSH_GAP = 0.04  # ... and this far in front of it in a push (more room: the arm is folded close to the base)
 MIN_PROGRESS = 0.01  # the object must move at least this far in the stroke's direction
 RACK_STILL = 0.02  # push: the rack may not move more than this
 PULL_TARGET_RADIUS = 0.52  # the heuristic pulls objects in to about this radius (the hook's tail stays clear of the base)
@@ -129,7 +130,7 @@ class Pull(HookStroke):
 
     @staticmethod
     def reach(depth: float) -> float:
-        return depth + CONTACT_GAP - HEAD_INNER_X  # the head's inside face just behind the object
+        return depth + PULL_GAP - HEAD_INNER_X  # the head's inside face just behind the object
 
     @staticmethod
     def distance(scene: Scene, args) -> float:
@@ -160,7 +161,7 @@ class Push(HookStroke):
 
     @staticmethod
     def reach(depth: float) -> float:
-        return -(depth + CONTACT_GAP + HEAD_OUTER_X)  # the head's outside face just in front of the object
+        return -(depth + PUSH_GAP + HEAD_OUTER_X)  # the head's outside face just in front of the object
 
     def lateral(self, scene: Scene, args) -> float:
         """Shift the head sideways onto the rack's centre line: it is 0.20 wide and the opening 0.30."""

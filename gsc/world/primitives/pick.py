@@ -64,6 +64,10 @@ class Pick(Primitive):
         x, y, z, yaw = physical
         point = o.pose.transform((x, y, z))
         point[2] = max(point[2], MIN_TOOL_Z)
+        if o.kind == "hook":
+            # The hook is not symmetric: keep the yaw as given, so at yaw 0 the tool's x axis runs along the
+            # handle towards the head. Flipping it would leave the later strokes beyond the wrist's range.
+            return Pose.make(point, top_down(o.pose.yaw + yaw))
         azimuth = math.atan2(point[1], point[0])
         return Pose.make(point, top_down(canonical_gripper_yaw(o.pose.yaw + yaw, azimuth)))
 
@@ -124,10 +128,11 @@ class Pick(Primitive):
         return min((min(F.distance(hand, r) for r in P.shapes(o)) for o in others), default=1.0)
 
 
-# Where along the handle (hook frame x) the heuristic grasps: behind its middle, because in a pull the
-# object sits just inside the head and a hand nearer the head would come down on it.
-HOOK_GRASP_XS = tuple(np.linspace(-0.15, 0.0, 6))
-HOOK_GRASP_PREFERRED = -0.05
+# Where along the handle (hook frame x) the heuristic grasps: not past x = 0.03, because in a pull the
+# object sits just inside the head (x > 0.065) and a hand nearer the head would come down on it; and
+# not too far back, or in a push the hand ends up next to the robot's base.
+HOOK_GRASP_XS = tuple(np.linspace(-0.12, 0.03, 6))
+HOOK_GRASP_PREFERRED = 0.0
 HAND_HALF_SPAN = 0.105  # the Panda hand seen from above: 0.21 m along the finger axis ...
 HAND_HALF_DEPTH = 0.03  # ... by 0.06 m across it
 HAND_ROOM = 0.03  # clearance around the hand that counts as enough

@@ -1,0 +1,116 @@
+"""Transition datasets: shards of (s, a, s', success) written by `collect`, read back without pickle.
+
+A shard holds, per transition: `state` and `next_state` (8 x F physical features in canonical row
+order, NaN for empty rows, see `gsc.world.encoding`), `action` (4 normalised parameters),
+`success`, `perm` (the skill's row order), `args`, `variant`, `reason` (why it failed) and
+`episode`. `skill_state` turns a state into what a skill model sees: rows in the skill's order,
+normalised into [-1, 1].
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gsc.world import encoding as E
+
+MAX_ARGS = 3
+SHARD_GLOB = "shard_*.npz"
+FIELDS = ("state", "next_state", "action", "success", "perm", "args", "variant", "reason", "episode")
+
+
+class DatasetError(ValueError):
+    pass
+
+
+def shard_path(directory: Path, k: int) -> Path:
+    return Path(directory) / f"shard_{k:05d}.npz"
+
+
+def _open(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [f for f in FIELDS if f not in z.files]
+            if missing:
+                raise DatasetError(f"{path}: not a transition shard (missing {missing})")
+            return {f: z[f] for f in FIELDS}
+    except (OSError, ValueError) as e:
+        if isinstance(e, DatasetError):
+            raise
+        raise DatasetError(f"{path}: unreadable shard ({e})") from None
+
+
+def read_shard_successes(path: Path) -> tuple[int, int]:
+    data = _open(path)
+    return len(data["success"]), int(data["success"].sum())
+
+
+def skill_state(states: np.ndarray, perms: np.ndarray) -> np.ndarray:
+    """(n, 8, F) canonical physical -> (n, 8, F) skill-ordered, normalised."""
+    ordered = np.take_along_axis(states, perms.astype(np.int64)[:, :, None], axis=1)
+    return E.normalize(ordered).astype(np.float32)
+
+
+@dataclass
+class TransitionDataset:
+    skill: str
+    data: dict[str, np.ndarray]
+    shards: int
+
+    def __len__(self) -> int:
+        return len(self.data["success"])
+
+    @property
+    def successes(self) -> int:
+        return int(self.data["success"].sum())
+
+    def skill_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(s, s') as the skill model sees them."""
+        return skill_state(self.data["state"], self.data["perm"]), skill_state(self.data["next_state"], self.data["perm"])
+
+    def digest(self) -> str:
+        h = hashlib.sha256()
+        for f in ("state", "next_state", "action", "success", "perm"):
+            h.update(np.ascontiguousarray(self.data[f]).tobytes())
+        return h.hexdigest()[:16]
+
+    def select(self, mask: np.ndarray) -> "TransitionDataset":
+        return TransitionDataset(self.skill, {k: v[mask] for k, v in self.data.items()}, self.shards)
+
+    @staticmethod
+    def load(root: str | Path, skill: str, successes: int | None = None) -> "TransitionDataset":
+        """Shards 0, 1, ... of `root/skill` in order, up to the first prefix with `successes`
+        successes (all contiguous shards when None)."""
+        directory = Path(root) / skill
+        if not directory.is_dir():
+            raise DatasetError(f"no data for {skill!r} in {root} (run `gsc collect --skill {skill}` first)")
+        parts, total, k = [], 0, 0
+        while shard_path(directory, k).exists() and (successes is None or total < successes):
+            shard = _open(shard_path(directory, k))
+            parts.append(shard)
+            total += int(shard["success"].sum())
+            k += 1
+        if not parts:
+            raise DatasetError(f"{directory} holds no shards")
+        if successes is not None and total < successes:
+            raise DatasetError(f"{directory} holds {total} successes in {k} contiguous shards, fewer than {successes}")
+        data = {f: np.concatenate([p[f] for p in parts]) for f in FIELDS}
+        return TransitionDataset(skill, data, k)
+
+    def summary(self) -> dict:
+        reasons: dict[str, int] = {}
+        for r, ok in zip(self.data["reason"], self.data["success"]):
+            if not ok:
+                key = str(r).split(":")[0][:48]
+                reasons[key] = reasons.get(key, 0) + 1
+        return {"skill": self.skill, "transitions": len(self), "successes": self.successes, "shards": self.shards,
+                "variants": {str(v): int((self.data["variant"] == v).sum()) for v in np.unique(self.data["variant"])},
+                "top_failures": dict(sorted(reasons.items(), key=lambda kv: -kv[1])[:8])}
+
+
+def describe(root: str | Path, skill: str) -> str:
+    return json.dumps(TransitionDataset.load(root, skill).summary(), indent=1)
