@@ -70,6 +70,56 @@ def _add_collect(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_collect)
 
 
+# --- gsc train --------------------------------------------------------------------------------
+
+
+def _train(args: argparse.Namespace) -> int:
+    from gsc.models.train import TrainConfig, train
+
+    config = TrainConfig(skill=args.skill, data=args.data, out=args.out, steps=args.steps, batch=args.batch,
+                         q_steps=args.q_steps, seed=args.seed, threads=args.threads, successes=args.successes)
+    _write_json(None, train(config))
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train one skill's score network and success classifier")
+    p.add_argument("--skill", required=True, choices=["pick", "place", "pull", "push"])
+    p.add_argument("--data", default="data")
+    p.add_argument("--out", default="assets/models")
+    p.add_argument("--steps", type=int, default=10000)
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--q-steps", type=int, default=4000)
+    p.add_argument("--successes", type=int, default=None, help="train on the dataset prefix holding this many successes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.set_defaults(func=_train)
+
+
+# --- gsc models -------------------------------------------------------------------------------
+
+
+def _models_check(args: argparse.Namespace) -> int:
+    from gsc.eval.models_check import ModelsCheckConfig, run_models_check
+
+    skills = tuple(args.skills.split(",")) if args.skills else ModelsCheckConfig().skills
+    config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models)
+    _write_json(args.json, run_models_check(config))
+    return 0
+
+
+def _add_models(sub: argparse._SubParsersAction) -> None:
+    models = sub.add_parser("models", help="the skill models").add_subparsers(dest="models_cmd", required=True)
+    check = models.add_parser("check", help="each skill model's success in the simulator beside its data's")
+    check.add_argument("--scenes", type=int, default=200)
+    check.add_argument("--skills", default=None, help="comma-separated (default: all four)")
+    check.add_argument("--sampler", default="fast", choices=["fast", "ancestral"])
+    check.add_argument("--steps", type=int, default=None)
+    check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
+    check.add_argument("--json", default=None)
+    check.set_defaults(func=_models_check)
+
+
 # --- gsc toy ------------------------------------------------------------------------------------
 
 
@@ -94,6 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", required=True)
     _add_world(sub)
     _add_collect(sub)
+    _add_train(sub)
+    _add_models(sub)
     _add_toy(sub)
     return parser
 

@@ -26,6 +26,7 @@ from gsc.data.dataset import MAX_ARGS, SHARD_GLOB, shard_path, read_shard_succes
 from gsc.runner import LocalRunner
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
+from gsc.world.sim import TableWorld
 from gsc.world.skill_scenes import SKILL_VARIANTS, sample_skill_scene
 
 VARIANT_WEIGHTS = {"pick_box": 0.7, "pick_hook": 0.3, "place_table": 0.5, "place_rack": 0.5, "pull": 1.0, "push": 1.0}
@@ -52,30 +53,27 @@ class CollectConfig:
         return Path(self.out) / self.skill
 
 
-_WORLD = None  # one PyBullet world per worker process
-
-
-def _world():
-    global _WORLD
-    if _WORLD is None:
-        from gsc.world.sim import TableWorld
-
-        _WORLD = TableWorld()
-    return _WORLD
-
-
 def collect_shard(job: tuple[CollectConfig, int]) -> tuple[int, int]:
     """Collect and write shard k; returns (transitions, successes)."""
     config, k = job
     path = shard_path(config.directory, k)
     if path.exists():
         return read_shard_successes(path)
+    with TableWorld() as world:  # a fresh world per shard: physics leaves traces between episodes
+        rows = _collect_episodes(config, k, world)
+    arrays = _arrays(rows, config, k)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)  # a shard is either whole or absent
+    return len(arrays["success"]), int(arrays["success"].sum())
+
+
+def _collect_episodes(config: CollectConfig, k: int, world: TableWorld) -> dict[str, list]:
     rng = np.random.default_rng([config.seed, SKILL_IDS[config.skill], k])
     variants = SKILL_VARIANTS[config.skill]
     weights = np.array([VARIANT_WEIGHTS[v] for v in variants])
-    world = _world()
-    rows: dict[str, list] = {key: [] for key in ("state", "next_state", "action", "success", "perm", "args", "variant", "reason", "episode")}
     prim = PRIMITIVES[config.skill]
+    rows: dict[str, list] = {key: [] for key in ("state", "next_state", "action", "success", "perm", "args", "variant", "reason", "episode")}
     for i in range(config.shard_size):
         variant = str(rng.choice(variants, p=weights / weights.sum()))
         ss = sample_skill_scene(variant, world, rng)
@@ -90,7 +88,11 @@ def collect_shard(job: tuple[CollectConfig, int]) -> tuple[int, int]:
         rows["variant"].append(variant)
         rows["reason"].append(out.reason[:120])
         rows["episode"].append(k * config.shard_size + i)
-    arrays = {
+    return rows
+
+
+def _arrays(rows: dict, config: CollectConfig, k: int) -> dict[str, np.ndarray]:
+    return {
         "state": np.array(rows["state"], dtype=np.float32),
         "next_state": np.array(rows["next_state"], dtype=np.float32),
         "action": np.array(rows["action"], dtype=np.float32),
@@ -102,10 +104,6 @@ def collect_shard(job: tuple[CollectConfig, int]) -> tuple[int, int]:
         "episode": np.array(rows["episode"], dtype=np.int64),
         "seed": np.array([config.seed, k], dtype=np.int64),
     }
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)  # a shard is either whole or absent
-    return len(arrays["success"]), int(arrays["success"].sum())
 
 
 def collect(config: CollectConfig, progress: bool = True, runner=None) -> dict:

@@ -12,6 +12,12 @@ where parts asks for 0 = JOINT eps over (s_in, a, s_out), 1 = S_IN marginal eps 
 2 = S_OUT marginal eps of s_out alone. For 1 and 2 only the present part's columns are read; the
 model must ignore (mask) the other input columns itself, the composer passes them as they are.
 
+A chain may carry `Known` values (the start state, static features, untouched objects). The
+composer then hands each model the known dims clean, with a bool mask `known (M, W)` saying which
+they are (`eps(x, t, parts, known=...)`), so a model trained to condition on given values does so
+exactly instead of relying on replacement alone; models without the argument get the noisy x as
+before. Either way, wrap the chain with the same `Known` so the known dims come out exact.
+
 The composed eps is
 
     sum_k eps_k(s_{k-1}, a_k, s_k)
@@ -25,6 +31,7 @@ Each call makes exactly one `eps` call per distinct model, over every row that m
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -38,7 +45,7 @@ JOINT, S_IN, S_OUT = 0, 1, 2
 
 
 class LinkModel(Protocol):
-    def eps(self, x: Tensor, t: Tensor, parts: Tensor) -> Tensor: ...
+    def eps(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor: ...
 
 
 def part_mask(parts: Tensor, state_dim: int, action_dim: int) -> Tensor:
@@ -172,7 +179,9 @@ def _plan_rows(layout: ChainLayout, links: Sequence[Link]) -> list[_ModelRows]:
 class ChainEps:
     """The composed EpsFn over a whole chain (N, D); see the module docstring."""
 
-    def __init__(self, models: Mapping[str, LinkModel], links: Sequence[Link], state_dim: int, action_dim: int):
+    def __init__(
+        self, models: Mapping[str, LinkModel], links: Sequence[Link], state_dim: int, action_dim: int, known: Known | None = None
+    ):
         if not links:
             raise ValueError("a chain needs at least one link")
         missing = sorted({link.model_key for link in links} - set(models))
@@ -182,21 +191,40 @@ class ChainEps:
         self.models = models
         self.links = tuple(links)
         self._rows = _plan_rows(self.layout, self.links)
+        self.known = known
+        self._takes_known = {k: _accepts_known(m) for k, m in models.items()}
 
     def __call__(self, x: Tensor, t: Tensor) -> Tensor:
         N = x.shape[0]
         out = torch.zeros_like(x)  # (N, D)
+        given = x if self.known is None else self.known.apply(x)  # known dims clean
+        mask = None if self.known is None else self.known.mask.to(x.device).expand(N, -1)  # (N, D)
         for rows in self._rows:
             index, coef = rows.index.to(x.device), rows.coef.to(device=x.device, dtype=x.dtype)
             R, W = index.shape
-            xr = x[:, index].transpose(0, 1).reshape(R * N, W)  # (R N, W), row r * N + n
             parts = rows.parts.to(x.device).repeat_interleave(N)  # (R N,)
-            e = self.models[rows.key].eps(xr, t.repeat(R), parts).reshape(R, N, W)
+            model = self.models[rows.key]
+            if mask is not None and self._takes_known[rows.key]:
+                xr = given[:, index].transpose(0, 1).reshape(R * N, W)  # (R N, W), row r * N + n
+                kr = mask[:, index].transpose(0, 1).reshape(R * N, W)
+                e = model.eps(xr, t.repeat(R), parts, known=kr).reshape(R, N, W)
+            else:
+                xr = x[:, index].transpose(0, 1).reshape(R * N, W)
+                e = model.eps(xr, t.repeat(R), parts).reshape(R, N, W)
             e = torch.where(coef[:, None, :] != 0, e * coef[:, None, :], 0.0)  # (R, N, W)
             out = out.index_add(1, index.reshape(-1), e.transpose(0, 1).reshape(N, R * W))
         return out
 
 
-def compose_chain(models: Mapping[str, LinkModel], links: Sequence[Link], state_dim: int, action_dim: int) -> ChainEps:
+def _accepts_known(model) -> bool:
+    try:
+        return "known" in inspect.signature(model.eps).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def compose_chain(
+    models: Mapping[str, LinkModel], links: Sequence[Link], state_dim: int, action_dim: int, known: Known | None = None
+) -> ChainEps:
     """The chain's EpsFn: usable by every sampler, by `Known.wrap` and by `guided`."""
-    return ChainEps(models, links, state_dim, action_dim)
+    return ChainEps(models, links, state_dim, action_dim, known)

@@ -15,7 +15,7 @@ import pybullet as pb
 from gsc.world import objects as O
 from gsc.world.motion import Gripper, Move, MotionScript
 from gsc.world.poses import Pose, angle_between, from_pybullet, to_pybullet
-from gsc.world.robot import CONTROL_EVERY, HAND_LINK, Panda
+from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, Panda
 from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, WORLD_EXTENT, Grasp, Scene, SceneObject
 
 HZ = 240
@@ -54,6 +54,7 @@ class TableWorld:
         self.robot = Panda(self.c)
         for link in (-1, 0, 1):  # the base stands on the table
             pb.setCollisionFilterPair(self.robot.body, self.table, link, -1, 0, physicsClientId=self.c)
+        self._pristine = pb.saveState(physicsClientId=self.c)  # robot, table and floor, nothing cached yet
         self._bodies: dict[str, tuple[tuple, int]] = {}  # name -> (geometry key, body id)
         self._names: dict[int, str] = {self.table: O.TABLE, self.floor: "floor", self.robot.body: "robot"}
         self._attach: int | None = None
@@ -112,14 +113,14 @@ class TableWorld:
         return self._names.get(body, f"body{body}")
 
     def _sync_bodies(self, scene: Scene) -> None:
-        wanted = {o.name: o for o in scene.objects}
+        """Rebuild every object body: contact caches and solver warm starts from an earlier episode would
+        otherwise make the same scene and action come out differently (same seed, same data)."""
         for name, (key, body) in list(self._bodies.items()):
-            o = wanted.get(name)
-            if o is None or key != _geometry_key(o):
-                pb.removeBody(body, physicsClientId=self.c)
-                del self._bodies[name]
-                del self._names[body]
-        for name, o in wanted.items():
+            pb.removeBody(body, physicsClientId=self.c)
+            del self._bodies[name]
+            del self._names[body]
+        pb.restoreState(self._pristine, physicsClientId=self.c)  # and the robot's cached solver state
+        for name, o in {o.name: o for o in scene.objects}.items():
             if name not in self._bodies:
                 body = self._create(name, o.kind, o.size, o.color, O.MASS[o.kind])
                 pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=self.c)
@@ -201,13 +202,20 @@ class TableWorld:
             parentFrameOrientation=to_pybullet(rel.orientation), physicsClientId=self.c,
         )
         pb.changeConstraint(self._attach, maxForce=200.0, physicsClientId=self.c)
+        self._hand_collides(name, False)  # the constraint holds it: finger contacts would only cost time
         pb.changeDynamics(self.body(name), -1, activationState=pb.ACTIVATION_STATE_WAKE_UP, physicsClientId=self.c)
         self._held = name
 
     def _release(self) -> None:
         if self._attach is not None:
             pb.removeConstraint(self._attach, physicsClientId=self.c)
+            if self._held in self._bodies:
+                self._hand_collides(self._held, True)
         self._attach, self._held = None, None
+
+    def _hand_collides(self, name: str, enabled: bool) -> None:
+        for link in (HAND_LINK, *FINGERS):
+            pb.setCollisionFilterPair(self.robot.body, self.body(name), link, -1, int(enabled), physicsClientId=self.c)
 
     @property
     def held(self) -> str | None:

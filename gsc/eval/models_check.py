@@ -1,0 +1,66 @@
+"""`gsc models check`: each skill model's own success in the simulator, beside its data's.
+
+For each skill, `scenes` held-out scenes are drawn by `skill_scenes` from a random stream the
+data never used. On each, the skill model samples the action conditioned on the current state
+(a one-step skeleton through the planner, a single candidate: no ranking) and the simulator runs
+it; the data-collection policy (heuristic plus noise, 10% uniform) is run on the same scene for the
+data distribution's rate. `ranked_of` candidates ranked by Q are reported separately.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gsc.data.collect import SKILL_IDS, VARIANT_WEIGHTS
+from gsc.models.library import SKILLS, SkillLibrary
+from gsc.planning.planner import PlanParams, plan
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.sim import TableWorld
+from gsc.world.skeleton import Step
+from gsc.world.skill_scenes import SKILL_VARIANTS, sample_skill_scene
+
+CHECK_STREAM = 7_777_777  # the data's streams are [seed, skill, shard]; this one is disjoint
+
+
+@dataclass(frozen=True)
+class ModelsCheckConfig:
+    scenes: int = 200
+    skills: tuple[str, ...] = SKILLS
+    sampler: str = "fast"
+    steps: int | None = None
+    ranked_of: int = 8
+    models: str | None = None  # checkpoint root (default: the shipped models)
+
+
+def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: bool = True) -> dict:
+    library = SkillLibrary.load(config.models, config.skills)
+    report: dict = {"skills": {}, "data_distribution": {}, f"ranked_of_{config.ranked_of}": {}, "scenes": config.scenes}
+    bar = tqdm(total=config.scenes * len(config.skills), desc="models check", file=sys.stderr, disable=not progress)
+    with TableWorld() as world:
+        for skill in config.skills:
+            rng = np.random.default_rng([CHECK_STREAM, SKILL_IDS[skill]])
+            variants = SKILL_VARIANTS[skill]
+            weights = np.array([VARIANT_WEIGHTS[v] for v in variants])
+            prim = PRIMITIVES[skill]
+            wins = {"model": 0, "data": 0, "ranked": 0}
+            for i in range(config.scenes):
+                ss = sample_skill_scene(str(rng.choice(variants, p=weights / weights.sum())), world, rng)
+                steps = [Step(skill, ss.args)]
+                gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+                params = PlanParams(sampler=config.sampler, steps=config.steps, candidates=config.ranked_of)
+                p = plan(ss.scene, steps, params, gen, library)
+                single = p.candidate_actions[0, 0]  # the first sample, as drawn: no ranking
+                wins["model"] += prim.execute(world, ss.scene, ss.args, single).success
+                wins["ranked"] += prim.execute(world, ss.scene, ss.args, p.actions[0]).success
+                wins["data"] += prim.execute(world, ss.scene, ss.args, prim.sample(ss.scene, ss.args, rng)).success
+                bar.update()
+            report["skills"][skill] = wins["model"] / config.scenes
+            report["data_distribution"][skill] = wins["data"] / config.scenes
+            report[f"ranked_of_{config.ranked_of}"][skill] = wins["ranked"] / config.scenes
+    bar.close()
+    return report

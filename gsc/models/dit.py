@@ -1,0 +1,180 @@
+"""The score network: a DiT-style transformer over one skill's (s, a, s') transition.
+
+Tokens (17): the 8 rows of s, one action token, the 8 rows of s'. Each token's input is its values
+and a known flag per value (1 where the value is given clean: the start state, static features,
+objects the skill does not move), so one network serves joint, conditional and inpainting use.
+Object identity enters as an embedding of the row's place in the skill's object order; time and
+the asked-for part (joint, marginal of s, marginal of s') condition every block through adaLN-Zero.
+Absent tokens of a marginal are masked out of attention. The network predicts v = alpha eps - sigma x0.
+
+Sizes follow the paper's table: hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as Fn
+from torch import Tensor, nn
+
+JOINT, S_IN, S_OUT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ScoreNetConfig:
+    rows: int = 8  # state rows (end effector + objects)
+    features: int = 17  # features per row (gsc.world.encoding.F)
+    action_dim: int = 4
+    hidden: int = 128
+    depth: int = 4
+    heads: int = 4
+    mlp_ratio: float = 4.0
+    dropout: float = 0.1
+
+    @property
+    def state_dim(self) -> int:
+        return self.rows * self.features
+
+    @property
+    def width(self) -> int:
+        return 2 * self.state_dim + self.action_dim
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
+    return x * (1 + scale[:, None]) + shift[:, None]
+
+
+class TimestepEmbedder(nn.Module):
+    """t in [0, 1] -> sinusoidal features -> MLP."""
+
+    def __init__(self, hidden: int, frequencies: int = 128):
+        super().__init__()
+        self.frequencies = frequencies
+        self.mlp = nn.Sequential(nn.Linear(frequencies, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+
+    def forward(self, t: Tensor) -> Tensor:
+        half = self.frequencies // 2
+        freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+        args = (1000.0 * t.float())[:, None] * freqs[None]  # (M, half)
+        return self.mlp(torch.cat([torch.cos(args), torch.sin(args)], dim=-1))  # (M, hidden)
+
+
+class Block(nn.Module):
+    """Transformer block with adaLN-Zero conditioning."""
+
+    def __init__(self, cfg: ScoreNetConfig):
+        super().__init__()
+        h = cfg.hidden
+        self.heads = cfg.heads
+        self.norm1 = nn.LayerNorm(h, elementwise_affine=False, eps=1e-6)
+        self.qkv = nn.Linear(h, 3 * h)
+        self.proj = nn.Linear(h, h)
+        self.norm2 = nn.LayerNorm(h, elementwise_affine=False, eps=1e-6)
+        self.mlp = nn.Sequential(nn.Linear(h, int(h * cfg.mlp_ratio)), nn.GELU(), nn.Linear(int(h * cfg.mlp_ratio), h))
+        self.drop = nn.Dropout(cfg.dropout)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(h, 6 * h))
+
+    def attention(self, x: Tensor, mask: Tensor | None) -> Tensor:
+        M, T, H = x.shape
+        q, k, v = self.qkv(x).reshape(M, T, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4)  # (M, heads, T, d)
+        attn_mask = None if mask is None else mask[:, None, None, :]  # (M, 1, 1, T): which keys exist
+        out = Fn.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)  # (M, heads, T, d)
+        return self.proj(out.transpose(1, 2).reshape(M, T, H))
+
+    def forward(self, x: Tensor, c: Tensor, mask: Tensor | None) -> Tensor:
+        shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)
+        x = x + gate1[:, None] * self.drop(self.attention(modulate(self.norm1(x), shift1, scale1), mask))
+        x = x + gate2[:, None] * self.drop(self.mlp(modulate(self.norm2(x), shift2, scale2)))
+        return x
+
+
+class FinalLayer(nn.Module):
+    def __init__(self, hidden: int, out_state: int, out_action: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(hidden, elementwise_affine=False, eps=1e-6)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden, 2 * hidden))
+        self.state = nn.Linear(hidden, out_state)
+        self.action = nn.Linear(hidden, out_action)
+
+    def forward(self, x: Tensor, c: Tensor, rows: int) -> tuple[Tensor, Tensor, Tensor]:
+        shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
+        x = modulate(self.norm(x), shift, scale)
+        return self.state(x[:, :rows]), self.action(x[:, rows]), self.state(x[:, rows + 1 :])
+
+
+class ScoreNet(nn.Module):
+    """v-prediction over flat transitions x = [s_in (R F), a (A), s_out (R F)]."""
+
+    def __init__(self, cfg: ScoreNetConfig = ScoreNetConfig()):
+        super().__init__()
+        self.cfg = cfg
+        h, F, A, R = cfg.hidden, cfg.features, cfg.action_dim, cfg.rows
+        self.state_embedder = nn.Linear(2 * F, h)  # values and their known flags
+        self.action_embedder = nn.Linear(2 * A, h)
+        self.object_embedder = nn.Embedding(R, h)  # place in the skill's object order (0 = end effector)
+        self.token_type = nn.Embedding(3, h)  # s, a, s'
+        self.t_embedder = TimestepEmbedder(h)
+        self.part_embedder = nn.Embedding(3, h)  # joint, marginal of s, marginal of s'
+        self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.depth))
+        self.final_layer = FinalLayer(h, F, A)
+        self.initialize_weights()
+
+    def initialize_weights(self) -> None:
+        def basic(m: nn.Module) -> None:
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                nn.init.zeros_(m.bias)
+
+        self.apply(basic)
+        for emb in (self.object_embedder, self.token_type, self.part_embedder):
+            nn.init.normal_(emb.weight, std=0.02)
+        nn.init.normal_(self.t_embedder.mlp[0].weight, std=0.02)
+        nn.init.normal_(self.t_embedder.mlp[2].weight, std=0.02)
+        for block in self.blocks:  # adaLN-Zero: every block starts as the identity
+            nn.init.zeros_(block.adaLN_modulation[-1].weight)
+            nn.init.zeros_(block.adaLN_modulation[-1].bias)
+        nn.init.zeros_(self.final_layer.adaLN_modulation[-1].weight)
+        nn.init.zeros_(self.final_layer.adaLN_modulation[-1].bias)
+        for lin in (self.final_layer.state, self.final_layer.action):
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def split(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        R, F, A = self.cfg.rows, self.cfg.features, self.cfg.action_dim
+        S = R * F
+        return x[:, :S].reshape(-1, R, F), x[:, S : S + A], x[:, S + A :].reshape(-1, R, F)
+
+    def forward(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor:
+        """x (M, W), t (M,), parts (M,) long, known (M, W) bool or None -> v (M, W)."""
+        M, R = x.shape[0], self.cfg.rows
+        k = torch.zeros_like(x) if known is None else known.to(x.dtype)
+        (s, a, s2), (ks, ka, ks2) = self.split(x), self.split(k)
+        obj = self.object_embedder.weight  # (R, h)
+        types = self.token_type.weight  # (3, h)
+        tokens = torch.cat(
+            [
+                self.state_embedder(torch.cat([s, ks], -1)) + obj + types[0],  # (M, R, h)
+                (self.action_embedder(torch.cat([a, ka], -1)) + types[1])[:, None],  # (M, 1, h)
+                self.state_embedder(torch.cat([s2, ks2], -1)) + obj + types[2],  # (M, R, h)
+            ],
+            dim=1,
+        )  # (M, 2R + 1, h)
+        c = self.t_embedder(t) + self.part_embedder(parts)  # (M, h)
+        present = token_mask(parts, R)  # (M, 2R + 1)
+        mask = None if bool(present.all()) else present
+        for block in self.blocks:
+            tokens = block(tokens, c, mask)
+        vs, va, vs2 = self.final_layer(tokens, c, R)  # (M, R, F), (M, A), (M, R, F)
+        return torch.cat([vs.reshape(M, -1), va, vs2.reshape(M, -1)], dim=-1)  # (M, W)
+
+
+def token_mask(parts: Tensor, rows: int) -> Tensor:
+    """Which tokens a part has: all for the joint, the s rows for S_IN, the s' rows for S_OUT, (M, 2R + 1)."""
+    idx = torch.arange(2 * rows + 1, device=parts.device)
+    p = parts[:, None]
+    return (p == JOINT) | ((p == S_IN) & (idx < rows)) | ((p == S_OUT) & (idx > rows))

@@ -1,0 +1,76 @@
+"""Loading the skill models: the shipped checkpoints in `assets/models/` unless told otherwise."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import torch
+
+from gsc.diffusion.schedule import CosineSchedule
+from gsc.models import checkpoint as ckpt
+from gsc.models.checkpoint import CheckpointError
+from gsc.models.classifier import ClassifierConfig, SuccessClassifier
+from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.skill import SkillModel
+from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
+
+DEFAULT_ROOT = Path(__file__).resolve().parents[2] / "assets" / "models"
+SKILLS = tuple(PRIMITIVES)
+
+
+def _dataclass_from(cls, data, path: Path):
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path.with_suffix('.json')}: architecture must be an object")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise CheckpointError(f"{path.with_suffix('.json')}: unknown architecture fields {unknown}")
+    return cls(**data)
+
+
+def load_skill_model(skill: str, root: str | Path | None = None, precision: torch.dtype = torch.float32) -> SkillModel:
+    path = Path(root or DEFAULT_ROOT) / skill / "score"
+    config = ckpt.read_config(path)
+    ckpt.expect(config, "kind", "score_net", path)
+    ckpt.expect(config, "skill", skill, path)
+    ckpt.expect(config, "normalisation", E.NORMALISATION, path)
+    ckpt.expect(config, "prediction", "v", path)
+    ckpt.expect(config, "moves", list(PRIMITIVES[skill].moves), path)
+    arch = _dataclass_from(ScoreNetConfig, config.get("architecture"), path)
+    if arch.state_dim != E.STATE_DIM:
+        raise CheckpointError(f"{path}.json: the network's state is {arch.rows} x {arch.features}, the encoding's {E.ROWS} x {E.F}")
+    schedule = _dataclass_from(CosineSchedule, config.get("schedule"), path)
+    net = ScoreNet(arch)
+    ckpt.load_weights(path, net)
+    net.eval()
+    return SkillModel(skill, net, schedule, tuple(config["moves"]), precision)
+
+
+def load_classifier(skill: str, root: str | Path | None = None) -> SuccessClassifier:
+    path = Path(root or DEFAULT_ROOT) / skill / "q"
+    config = ckpt.read_config(path)
+    ckpt.expect(config, "kind", "classifier", path)
+    ckpt.expect(config, "skill", skill, path)
+    ckpt.expect(config, "normalisation", E.NORMALISATION, path)
+    model = SuccessClassifier(_dataclass_from(ClassifierConfig, config.get("architecture"), path))
+    ckpt.load_weights(path, model)
+    model.eval()
+    return model
+
+
+@dataclass
+class SkillLibrary:
+    """Every skill's score model and classifier."""
+
+    models: dict[str, SkillModel]
+    classifiers: dict[str, SuccessClassifier]
+    root: Path
+
+    @staticmethod
+    def load(root: str | Path | None = None, skills=SKILLS, precision: torch.dtype = torch.float32) -> "SkillLibrary":
+        root = Path(root or DEFAULT_ROOT)
+        return SkillLibrary(
+            {s: load_skill_model(s, root, precision) for s in skills}, {s: load_classifier(s, root) for s in skills}, root
+        )

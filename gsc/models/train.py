@@ -1,0 +1,262 @@
+"""`gsc train --skill S`: the skill's score network (on its successes) and Q(s, s') (on everything).
+
+Outputs in `OUT/SKILL/`: `score.safetensors` + `score.json` (EMA weights), `q.safetensors` +
+`q.json`, `loss.png`, `train_log.json` and `card.md` (data counts, training time, final losses,
+held-out metrics). Held-out data: every transition whose episode number falls in the last tenth
+modulo 10, so the split does not depend on the order shards were written in.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gsc.data.dataset import TransitionDataset
+from gsc.diffusion.schedule import CosineSchedule
+from gsc.models import checkpoint as ckpt
+from gsc.models.classifier import ClassifierConfig, SuccessClassifier, auroc
+from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.skill import loss_weights, training_masks
+from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
+
+HELD_OUT = 0.1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    skill: str
+    data: str = "data"
+    out: str = "assets/models"
+    steps: int = 10000
+    batch: int = 256
+    lr: float = 5e-4
+    warmup: int = 500
+    ema: float = 0.999
+    q_steps: int = 4000
+    q_batch: int = 512
+    q_lr: float = 1e-3
+    seed: int = 0
+    threads: int = 2
+    successes: int | None = None  # use the dataset prefix with this many successes (None: all shards)
+    eval_every: int = 500
+
+    @property
+    def directory(self) -> Path:
+        return Path(self.out) / self.skill
+
+
+def _tensor(a: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
+
+
+def split(data: TransitionDataset) -> tuple[np.ndarray, np.ndarray]:
+    held = (data.data["episode"] % 10) >= int(10 * (1 - HELD_OUT))
+    return ~held, held
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    progress = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def _batch_loss(net, schedule, s, a, s2, moves, gen, cfg_net: ScoreNetConfig):
+    """v-prediction loss of one batch with masks drawn as planning uses them."""
+    M = s.shape[0]
+    parts, known = training_masks(s, s2, moves, gen)
+    x0 = torch.cat([s.reshape(M, -1), a, s2.reshape(M, -1)], dim=-1)  # (M, W)
+    t = torch.rand(M, generator=gen)
+    eps = torch.randn(x0.shape, generator=gen)
+    x_t = torch.where(known, x0, schedule.noise(x0, t, eps))  # known dims are given clean
+    alpha, sigma = schedule.alpha_sigma(t)
+    v_target = alpha[:, None] * eps - sigma[:, None] * x0
+    w = loss_weights(parts, known, cfg_net.state_dim, cfg_net.action_dim)
+    v = net(x_t, t, parts, known)
+    return ((v - v_target) ** 2 * w).sum(-1).mean()
+
+
+def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True, snapshot=None) -> tuple[ScoreNet, dict]:
+    """Train on the successes; `snapshot(ema, step, history)` is called at every evaluation point."""
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    train_idx, held_idx = split(data)
+    ok = data.data["success"]
+    s_all, s2_all = (torch.as_tensor(v) for v in data.skill_states())
+    a_all = _tensor(data.data["action"])
+    tr = torch.as_tensor(np.flatnonzero(train_idx & ok))
+    va = torch.as_tensor(np.flatnonzero(held_idx & ok))
+    moves = PRIMITIVES[cfg.skill].moves
+    net_cfg = ScoreNetConfig()
+    net = ScoreNet(net_cfg)
+    ema = copy.deepcopy(net).eval()
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=0.0)
+    schedule = CosineSchedule()
+    history = {"step": [], "train": [], "held_out": []}
+    running = []
+    bar = tqdm(range(cfg.steps), desc=f"train {cfg.skill} score net", file=sys.stderr, disable=not progress)
+    for step in bar:
+        idx = tr[torch.randint(len(tr), (cfg.batch,), generator=gen)]
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, cfg)
+        net.train()
+        loss = _batch_loss(net, schedule, s_all[idx], a_all[idx], s2_all[idx], moves, gen, net_cfg)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        with torch.no_grad():
+            decay = min(cfg.ema, (1 + step) / (10 + step))
+            for pe, p in zip(ema.parameters(), net.parameters()):
+                pe.mul_(decay).add_(p.detach(), alpha=1 - decay)
+        running.append(float(loss))
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps:
+            held = held_out_loss(ema, schedule, s_all[va], a_all[va], s2_all[va], moves, net_cfg, cfg.seed)
+            history["step"].append(step + 1)
+            history["train"].append(float(np.mean(running)))
+            history["held_out"].append(held)
+            running = []
+            bar.set_postfix(loss=f"{history['train'][-1]:.4f}", held_out=f"{held:.4f}")
+            if snapshot is not None:
+                snapshot(ema, step + 1, history)
+    return ema, history
+
+
+@torch.no_grad()
+def held_out_loss(net, schedule, s, a, s2, moves, net_cfg, seed: int, repeats: int = 4) -> float:
+    gen = torch.Generator().manual_seed(seed + 1)  # the same noise every evaluation: comparable points
+    net.eval()
+    losses = []
+    for _ in range(repeats):
+        for i in range(0, len(s), 1024):
+            losses.append(float(_batch_loss(net, schedule, s[i : i + 1024], a[i : i + 1024], s2[i : i + 1024], moves, gen, net_cfg)))
+    return float(np.mean(losses))
+
+
+def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool = True) -> tuple[SuccessClassifier, dict]:
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed + 7)
+    train_idx, held_idx = split(data)
+    s_all, s2_all = (torch.as_tensor(v).reshape(len(data), -1) for v in data.skill_states())
+    y_all = torch.as_tensor(data.data["success"]).float()
+    tr, va = torch.as_tensor(np.flatnonzero(train_idx)), torch.as_tensor(np.flatnonzero(held_idx))
+    pos = float(y_all[tr].mean())
+    pos_weight = torch.tensor((1 - pos) / max(pos, 1e-6))  # balance successes and failures
+    model = SuccessClassifier(ClassifierConfig(state_dim=s_all.shape[1]))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.q_lr, weight_decay=1e-4)
+    history = {"step": [], "train": [], "held_out": []}
+    running = []
+    bar = tqdm(range(cfg.q_steps), desc=f"train {cfg.skill} Q", file=sys.stderr, disable=not progress)
+    for step in bar:
+        idx = tr[torch.randint(len(tr), (cfg.q_batch,), generator=gen)]
+        model.train()
+        for group in opt.param_groups:
+            group["lr"] = cfg.q_lr * 0.5 * (1 + math.cos(math.pi * step / cfg.q_steps))
+        logits = model.logits(s_all[idx], s2_all[idx])
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y_all[idx], pos_weight=pos_weight)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        running.append(float(loss))
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.q_steps:
+            model.eval()
+            with torch.no_grad():
+                held = float(torch.nn.functional.binary_cross_entropy_with_logits(
+                    model.logits(s_all[va], s2_all[va]), y_all[va], pos_weight=pos_weight))
+            history["step"].append(step + 1)
+            history["train"].append(float(np.mean(running)))
+            history["held_out"].append(held)
+            running = []
+    model.eval()
+    with torch.no_grad():
+        q = model(s_all[va], s2_all[va])
+    y = y_all[va].bool()
+    metrics = {"held_out_accuracy": float(((q > 0.5) == y).float().mean()), "held_out_auroc": auroc(q, y),
+               "held_out_transitions": int(len(va)), "held_out_success_fraction": float(y.float().mean())}
+    return model, {**history, **metrics}
+
+
+def plot_losses(path: Path, skill: str, score_hist: dict, q_hist: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, hist, title in ((axes[0], score_hist, "score network (weighted v-MSE)"), (axes[1], q_hist, "Q(s, s') (weighted BCE)")):
+        ax.plot(hist["step"], hist["train"], label="train")
+        ax.plot(hist["step"], hist["held_out"], label="held out")
+        ax.set_title(f"{skill}: {title}")
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, progress: bool = True) -> dict:
+    torch.set_num_threads(cfg.threads)
+    data = TransitionDataset.load(cfg.data, cfg.skill, cfg.successes)
+    out = cfg.directory
+    out.mkdir(parents=True, exist_ok=True)
+    summary = data.summary()
+    common = {"skill": cfg.skill, "normalisation": E.NORMALISATION, "data": {"hash": data.digest(), **summary},
+              "train_config": asdict(cfg)}
+    start = time.perf_counter()
+    q_net, q_hist = train_classifier(cfg, data, progress)
+    q_seconds = time.perf_counter() - start
+    q_metrics = {k: q_hist[k] for k in ("held_out_accuracy", "held_out_auroc", "held_out_transitions", "held_out_success_fraction")}
+    ckpt.save(out / "q", q_net, {
+        **common, "kind": "classifier", "architecture": q_net.cfg.to_json(),
+        "metrics": {**q_metrics, "final_train_loss": q_hist["train"][-1], "final_held_out_loss": q_hist["held_out"][-1],
+                    "training_seconds": q_seconds},
+    })
+
+    def save_score(net: ScoreNet, step: int, hist: dict, seconds: float) -> None:
+        ckpt.save(out / "score", net, {
+            **common, "kind": "score_net", "architecture": ScoreNetConfig().to_json(), "schedule": asdict(CosineSchedule()),
+            "prediction": "v", "moves": list(PRIMITIVES[cfg.skill].moves),
+            "metrics": {"steps": step, "final_train_loss": hist["train"][-1], "final_held_out_loss": hist["held_out"][-1],
+                        "training_seconds": seconds},
+        })
+
+    score_start = time.perf_counter()
+    score_net, score_hist = train_score(
+        cfg, data, progress, snapshot=lambda net, step, hist: save_score(net, step, hist, time.perf_counter() - score_start)
+    )
+    score_seconds = time.perf_counter() - score_start
+    save_score(score_net, cfg.steps, score_hist, score_seconds)
+    plot_losses(out / "loss.png", cfg.skill, score_hist, q_hist)
+    (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist}, indent=1) + "\n")
+    report = {"skill": cfg.skill, "data": summary, "data_hash": data.digest(), "score_seconds": score_seconds,
+              "q_seconds": q_seconds, "score_final_train": score_hist["train"][-1], "score_final_held_out": score_hist["held_out"][-1],
+              **q_metrics}
+    write_card(out / "card.md", cfg, report)
+    return report
+
+
+def write_card(path: Path, cfg: TrainConfig, r: dict) -> None:
+    d = r["data"]
+    failures = "\n".join(f"  - {k}: {v}" for k, v in d["top_failures"].items()) or "  - none"
+    variants = ", ".join(f"{k}: {v}" for k, v in d["variants"].items())
+    path.write_text(f"""# {cfg.skill} skill model
+
+- Data: {d['transitions']} transitions ({d['successes']} successes, {d['transitions'] - d['successes']} failures) in {d['shards']} shards, hash `{r['data_hash']}`; variants {variants}.
+- Held out: episodes with number % 10 == 9 ({r['held_out_transitions']} transitions).
+- Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}): {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
+- Q(s, s') (MLP over s, s', s' - s): {cfg.q_steps} steps of batch {cfg.q_batch} in {r['q_seconds'] / 60:.1f} min. Held-out accuracy {r['held_out_accuracy']:.3f}, AUROC {r['held_out_auroc']:.3f} (successes are {r['held_out_success_fraction']:.2f} of the held-out set).
+- Most common failures in the data:
+{failures}
+- Made by: `gsc train --skill {cfg.skill} --steps {cfg.steps} --data {cfg.data}`
+""")

@@ -1,0 +1,185 @@
+"""The GSC planner: `plan(scene, skeleton, params, generator) -> Plan`.
+
+N candidate chains are sampled at once: the composed score of the skeleton's skill models
+(joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
+the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
+constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked by
+the product over links of Q(s, s') on their predicted states; the Plan keeps all of them and, when
+asked, the trace: the denoised estimate of every node at every sampler step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+import torch
+
+from gsc.diffusion.chain import compose_chain
+from gsc.diffusion.constraints import Constraint, compile_constraints
+from gsc.diffusion.guidance import guided
+from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
+from gsc.models.library import SkillLibrary
+from gsc.planning.problem import ChainProblem, TableChainView, build
+from gsc.world import encoding as E
+from gsc.world.scene import Scene
+from gsc.world.skeleton import Skeleton
+
+SAMPLERS = {"ancestral": sample_ancestral, "fast": sample_dpmpp_2m}
+DEFAULT_STEPS = {"ancestral": 128, "fast": 20}
+
+
+class PlanningError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class PlanParams:
+    gamma: float = 0.5
+    gammas: tuple[float, ...] | None = None  # per link; overrides gamma where given
+    alpha: float = 1.0
+    constraints: tuple[dict, ...] = ()
+    sampler: str = "fast"  # "fast" (DPM-Solver++ 2M) or "ancestral" (the paper's)
+    steps: int | None = None  # default: 20 fast, 128 ancestral
+    corrector: int = 0  # Langevin steps per noise level
+    candidates: int = 32
+    trace: bool = False
+
+    def __post_init__(self):
+        if self.sampler not in SAMPLERS:
+            raise PlanningError(f"sampler must be one of {sorted(SAMPLERS)}, got {self.sampler!r}")
+        if self.candidates < 1:
+            raise PlanningError(f"candidates must be at least 1, got {self.candidates}")
+        if self.steps is not None and not 1 <= self.steps <= 1024:
+            raise PlanningError(f"steps must lie in [1, 1024], got {self.steps}")
+        for g in (self.gamma, *(self.gammas or ())):
+            if not (isinstance(g, (int, float)) and 0.0 <= g <= 1.0):
+                raise PlanningError(f"gamma must lie in [0, 1], got {g}")
+        if not (isinstance(self.alpha, (int, float)) and np.isfinite(self.alpha) and self.alpha >= 0):
+            raise PlanningError(f"alpha must be a finite number >= 0, got {self.alpha}")
+        for spec in self.constraints:
+            Constraint.from_json(spec)  # a malformed spec fails here, naming the field
+
+    @property
+    def num_steps(self) -> int:
+        return self.steps or DEFAULT_STEPS[self.sampler]
+
+    def link_gammas(self, links: int) -> list[float]:
+        given = list(self.gammas or ())
+        if len(given) > links:
+            raise PlanningError(f"{len(given)} gammas for {links} links")
+        return given + [self.gamma] * (links - len(given))
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["gammas"] = None if self.gammas is None else list(self.gammas)
+        d["constraints"] = [dict(c) for c in self.constraints]
+        return d
+
+    @staticmethod
+    def from_json(data: dict) -> "PlanParams":
+        try:
+            d = dict(data)
+            d["gammas"] = None if d.get("gammas") is None else tuple(float(g) for g in d["gammas"])
+            d["constraints"] = tuple(d.get("constraints", ()))
+            return PlanParams(**d)
+        except TypeError as e:
+            raise PlanningError(f"bad plan parameters: {e}") from None
+
+
+@dataclass
+class Plan:
+    scene: Scene
+    skeleton: Skeleton
+    params: PlanParams
+    actions: np.ndarray  # (K, 4) normalised parameters of the chosen candidate
+    states: np.ndarray  # (K + 1, R, F) its predicted states, canonical order, normalised
+    scores: np.ndarray  # (K,) Q(s, s') per link
+    candidate_actions: np.ndarray  # (N, K, 4)
+    candidate_states: np.ndarray  # (N, K + 1, R, F)
+    candidate_scores: np.ndarray  # (N, K)
+    ranking: np.ndarray  # (N,) candidate indices, best first
+    trace: np.ndarray | None = None  # (steps, N, D) denoised chain at every step, when asked
+    seconds: float = 0.0
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def score(self) -> float:
+        return float(np.prod(self.scores))
+
+    @property
+    def chosen(self) -> int:
+        return int(self.ranking[0])
+
+    def candidate(self, rank: int) -> "Plan":
+        """The plan of the candidate ranked `rank` (0 = best)."""
+        i = int(self.ranking[rank])
+        return replace(self, actions=self.candidate_actions[i], states=self.candidate_states[i],
+                       scores=self.candidate_scores[i], ranking=np.concatenate([[i], np.delete(self.ranking, rank)]))
+
+    def predicted_scene(self, k: int) -> Scene:
+        """The predicted state after step k (0: the start) as a Scene."""
+        return E.decode(self.states[k], self.scene)
+
+
+def plan(
+    scene: Scene,
+    skeleton,
+    params: PlanParams = PlanParams(),
+    generator: torch.Generator | None = None,
+    library: SkillLibrary | None = None,
+    callback=None,
+) -> Plan:
+    """Sample `params.candidates` chains for `skeleton` from `scene` and rank them by Q."""
+    start_time = time.perf_counter()
+    library = library or SkillLibrary.load()
+    generator = generator or torch.Generator().manual_seed(0)
+    problem = build(scene, skeleton, params.link_gammas(len(tuple(skeleton))))
+    missing = sorted({s.primitive for s in problem.skeleton} - set(library.models))
+    if missing:
+        raise PlanningError(f"no skill model for {missing}")
+    chain = compose_chain(library.models, problem.links, E.STATE_DIM, 4, known=problem.known)
+    schedule = library.models[problem.skeleton[0].primitive].schedule
+    eps_fn = chain
+    if params.constraints and params.alpha > 0:
+        log_h = compile_constraints(params.constraints, lambda x0: TableChainView(problem, x0))
+        eps_fn = guided(problem.known.wrap(chain, schedule), schedule, log_h, params.alpha)
+    eps_fn = problem.known.wrap(eps_fn, schedule)
+    N, D = params.candidates, problem.layout.dim
+    x_T = torch.randn(N, D, generator=generator)
+    frames: list[np.ndarray] = []
+
+    def record(info: dict) -> None:
+        if params.trace:
+            frames.append(problem.known.apply(info["denoised"]).detach().numpy().astype(np.float32))
+        if callback is not None:
+            callback(info)
+
+    corrector = Langevin(params.corrector) if params.corrector else None
+    sampler = SAMPLERS[params.sampler]
+    t0 = time.perf_counter()
+    with torch.inference_mode(not (params.constraints and params.alpha > 0)):
+        x0 = sampler(eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector)
+    sampling = time.perf_counter() - t0
+    x0 = problem.known.apply(x0.detach()).clamp(-1.0, 1.0)
+    scores = score_candidates(problem, x0, library)  # (N, K)
+    ranking = np.argsort(-np.prod(scores, axis=1), kind="stable")
+    K = problem.num_links
+    states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
+    actions = problem.layout.actions(x0).numpy()
+    best = ranking[0]
+    return Plan(
+        scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
+        np.stack(frames) if frames else None, time.perf_counter() - start_time, {"sampling_s": sampling},
+    )
+
+
+@torch.no_grad()
+def score_candidates(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary) -> np.ndarray:
+    """Q(s, s') of every link of every candidate, (N, K)."""
+    out = []
+    for k, step in enumerate(problem.skeleton, start=1):
+        s, s2 = problem.skill_states(x0, k)
+        out.append(library.classifiers[step.primitive](s, s2))
+    return torch.stack(out, dim=1).numpy()

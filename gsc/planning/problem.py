@@ -1,0 +1,112 @@
+"""From a scene and a skeleton to the chain the sampler works on.
+
+The chain is [s0, a1, s1, ..., aK, sK] with every state in canonical row order (end effector,
+table, the scene's objects; see gsc.world.encoding), normalised. Link k is skill k's model,
+seeing its window through the skill's row order (`perm`). What is known, derived from the skills'
+semantics and never from row numbers written by hand: all of s0; in every later state, the static
+features (size, kind) of every occupied row and the whole of every empty row; and the rows of
+objects that no step so far has moved, copied from s0 (a skill moves the end effector and the
+arguments its primitive names in `moves`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from gsc.diffusion.chain import ChainLayout, Link
+from gsc.diffusion.known import Known
+from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import Scene
+from gsc.world.skeleton import Skeleton, parse, validate
+
+A = 4  # every primitive has four parameters
+_LOW = torch.tensor(E.NORMALISATION["low"], dtype=torch.float32)
+_HIGH = torch.tensor(E.NORMALISATION["high"], dtype=torch.float32)
+
+
+def row_dims(rows: np.ndarray) -> np.ndarray:
+    """A row permutation (R,) -> the matching permutation of flattened state dims (R F,)."""
+    return (np.asarray(rows)[:, None] * E.F + np.arange(E.F)[None, :]).reshape(-1)
+
+
+@dataclass
+class ChainProblem:
+    scene: Scene
+    skeleton: Skeleton
+    layout: ChainLayout
+    links: list[Link]
+    perms: list[np.ndarray]  # row order of each link (R,)
+    known: Known  # values (D,), mask (D,)
+    start: np.ndarray  # s0 normalised, canonical (R, F)
+    moved: list[set[int]]  # rows moved by some step up to node k, for k = 0..K
+
+    @property
+    def num_links(self) -> int:
+        return len(self.skeleton)
+
+    def row_of(self, obj: str) -> int:
+        return 1 + E.canonical_order(self.scene).index(obj)
+
+    def skill_states(self, x: Tensor, k: int) -> tuple[Tensor, Tensor]:
+        """Link k's (s, s') in its skill's order, flattened (N, S) each."""
+        dims = torch.as_tensor(row_dims(self.perms[k - 1]))
+        return self.layout.state(x, k - 1)[:, dims], self.layout.state(x, k)[:, dims]
+
+
+def build(scene: Scene, skeleton, gammas) -> ChainProblem:
+    """The chain for `skeleton` from `scene`; `gammas` one per link (the last one is unused)."""
+    steps = parse(skeleton)
+    validate(steps, scene)
+    K = len(steps)
+    layout = ChainLayout(E.STATE_DIM, A, K)
+    start = E.normalize(E.encode(scene)).astype(np.float32)  # (R, F)
+    occupied = E.occupied(scene)
+    perms, links, moved = [], [], [set()]
+    for k, step in enumerate(steps):
+        rows = E.permutation(scene, step.args)
+        perms.append(rows)
+        links.append(Link(step.primitive, torch.as_tensor(row_dims(rows)), float(gammas[k])))
+        names = [step.args[i] for i in PRIMITIVES[step.primitive].moves]
+        moved.append(moved[-1] | {0} | {1 + E.canonical_order(scene).index(n) for n in names})
+    values = torch.zeros(layout.dim)
+    mask = torch.zeros(layout.dim, dtype=torch.bool)
+    flat = torch.as_tensor(start.reshape(-1))
+    for k in range(K + 1):
+        sl = layout.state_slice(k)
+        node = torch.zeros(E.ROWS, E.F, dtype=torch.bool)
+        node[:, list(E.STATIC_FEATURES)] = True
+        node[~torch.as_tensor(occupied)] = True
+        for r in range(E.ROWS):
+            if occupied[r] and r not in moved[k]:
+                node[r] = True
+        values[sl] = flat
+        mask[sl] = node.reshape(-1)
+    return ChainProblem(scene, steps, layout, links, perms, Known(values, mask), start, moved)
+
+
+class TableChainView:
+    """The constraint library's view of a denoised chain (gsc.diffusion.constraints.ChainView)."""
+
+    def __init__(self, problem: ChainProblem, x0: Tensor):
+        self.problem, self.x0 = problem, x0
+        self.num_nodes = problem.num_links + 1
+
+    def position(self, node: int, obj: str) -> Tensor:
+        """World xyz (m) of obj at state node `node` (negative: from the end), (N, 3)."""
+        row = self.problem.row_of(obj)
+        state = self.problem.layout.state(self.x0, node)  # (N, S)
+        v = state[:, row * E.F : row * E.F + 3]
+        return _LOW[:3] + (v + 1.0) / 2.0 * (_HIGH[:3] - _LOW[:3])
+
+    def place_steps(self) -> list[int]:
+        return [k + 1 for k, s in enumerate(self.problem.skeleton) if s.primitive == "place"]
+
+    def placement(self, step: int) -> Tensor:
+        """xy where place step `step` (1-based link number) puts its object: its position after the step."""
+        obj = self.problem.skeleton[step - 1].args[0]
+        return self.position(step, obj)[:, :2]

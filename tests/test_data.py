@@ -1,0 +1,67 @@
+"""Data collection: deterministic shards, resumable, prefix datasets, nothing pickled, clear errors."""
+
+import numpy as np
+import pytest
+
+from gsc.data.collect import CollectConfig, collect, collect_shard
+from gsc.data.dataset import DatasetError, TransitionDataset, shard_path
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data")
+    config = CollectConfig(skill="pick", successes=6, workers=1, out=str(out), seed=3, shard_size=4)
+    summary = collect(config, progress=False)
+    return config, summary
+
+
+def test_collect_writes_every_transition(tiny):
+    config, summary = tiny
+    assert summary["successes"] >= 6 and summary["transitions"] == 4 * summary["shards"]
+    data = TransitionDataset.load(config.out, "pick")
+    assert len(data) >= summary["transitions"]
+    assert data.data["state"].shape[1:] == (8, 17) and data.data["action"].shape[1:] == (4,)
+    assert np.all(np.abs(data.data["action"]) <= 1.0)
+    assert set(np.unique(data.data["variant"])) <= {"pick_box", "pick_hook"}
+    failed = ~data.data["success"]
+    assert all(r for r in data.data["reason"][failed]) and not any(data.data["reason"][~failed])
+    s, s2 = data.skill_states()
+    assert s.min() >= -1 and s.max() <= 1 and s2.min() >= -1 and s2.max() <= 1
+
+
+def test_same_seed_same_shard_and_resume(tiny, tmp_path):
+    config, _ = tiny
+    first = np.load(shard_path(config.directory, 0), allow_pickle=False)
+    again = CollectConfig(skill="pick", successes=1, out=str(tmp_path), seed=3, shard_size=4)
+    again.directory.mkdir(parents=True)
+    collect_shard((again, 0))
+    second = np.load(shard_path(again.directory, 0), allow_pickle=False)
+    for key in ("state", "next_state", "action", "success", "perm"):
+        assert np.array_equal(np.nan_to_num(first[key], nan=9.0), np.nan_to_num(second[key], nan=9.0)), key
+    # resuming: an existing shard is read back, not redone
+    mtime = shard_path(again.directory, 0).stat().st_mtime_ns
+    collect_shard((again, 0))
+    assert shard_path(again.directory, 0).stat().st_mtime_ns == mtime
+
+
+def test_dataset_is_the_prefix_with_enough_successes(tiny):
+    config, summary = tiny
+    one = TransitionDataset.load(config.out, "pick", successes=1)
+    assert one.shards == 1 and one.successes >= 1
+    with pytest.raises(DatasetError, match="fewer than"):
+        TransitionDataset.load(config.out, "pick", successes=10_000)
+    assert TransitionDataset.load(config.out, "pick").digest() == TransitionDataset.load(config.out, "pick").digest()
+
+
+def test_bad_data_gives_clear_errors(tmp_path):
+    with pytest.raises(DatasetError, match="run `gsc collect"):
+        TransitionDataset.load(tmp_path, "pull")
+    (tmp_path / "pull").mkdir()
+    shard_path(tmp_path / "pull", 0).write_bytes(b"not a zip file at all")
+    with pytest.raises(DatasetError, match="unreadable shard"):
+        TransitionDataset.load(tmp_path, "pull")
+    np.savez(shard_path(tmp_path / "pull", 0), state=np.zeros(3))
+    with pytest.raises(DatasetError, match="missing"):
+        TransitionDataset.load(tmp_path, "pull")
+    with pytest.raises(ValueError, match="unknown skill"):
+        CollectConfig(skill="juggle")
