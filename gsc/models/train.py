@@ -119,7 +119,7 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
             decay = min(cfg.ema, (1 + step) / (10 + step))
             for pe, p in zip(ema.parameters(), net.parameters()):
                 pe.mul_(decay).add_(p.detach(), alpha=1 - decay)
-        running.append(float(loss))
+        running.append(loss.item())
         if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps:
             held = held_out_loss(ema, schedule, s_all[va], a_all[va], s2_all[va], moves, net_cfg, cfg.seed)
             history["step"].append(step + 1)
@@ -167,7 +167,7 @@ def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool =
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        running.append(float(loss))
+        running.append(loss.item())
         if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.q_steps:
             model.eval()
             with torch.no_grad():

@@ -118,6 +118,14 @@ class Plan:
         return replace(self, actions=self.candidate_actions[i], states=self.candidate_states[i],
                        scores=self.candidate_scores[i], ranking=np.concatenate([[i], np.delete(self.ranking, rank)]))
 
+    @staticmethod
+    def from_arrays(scene: Scene, skeleton: Skeleton, params: PlanParams, arrays: dict) -> "Plan":
+        """A Plan rebuilt from its saved arrays (gsc.session)."""
+        ranking = np.asarray(arrays["ranking"])
+        i = int(ranking[0])
+        cand_a, cand_s, cand_q = (np.asarray(arrays[k]) for k in ("candidate_actions", "candidate_states", "candidate_scores"))
+        return Plan(scene, skeleton, params, cand_a[i], cand_s[i], cand_q[i], cand_a, cand_s, cand_q, ranking, arrays.get("trace"))
+
     def predicted_scene(self, k: int) -> Scene:
         """The predicted state after step k (0: the start) as a Scene."""
         return E.decode(self.states[k], self.scene)

@@ -141,9 +141,12 @@ def decode(state: np.ndarray, template: Scene, normalized: bool = True) -> Scene
     yaw = 0.5 * math.atan2(tool_row[4], tool_row[3])
     tool = _tool_pose(tool_row[0:3], _unit_up(tool_row[5:7]), yaw)
     grasp = None
-    if tool_row[HELD] > 0.5 and objs:
-        i = int(np.argmax(phys[2 : 2 + len(objs), HELD]))
-        grasp = Grasp(objs[i].name, tool.inverse() * objs[i].pose)
+    holdable = [i for i, o in enumerate(objs) if o.kind != "rack"]
+    if tool_row[HELD] > 0.5 and holdable:
+        i = max(holdable, key=lambda j: phys[2 + j, HELD])
+        offset = tool.inverse() * objs[i].pose
+        if np.linalg.norm(offset.position) <= 0.3:  # a prediction too far from the hand to be held is not
+            grasp = Grasp(objs[i].name, offset)
     gripper = float(np.clip(tool_row[GRIPPER], 0.0, 0.08))
     return Scene(tuple(objs), tool, None, gripper, grasp)
 

@@ -7,6 +7,7 @@ geometry, so resetting to a new scene of the same objects only moves them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +62,8 @@ class TableWorld:
         self._held: str | None = None
         self._template: list[SceneObject] = []
         self.lost: list[str] = []
+        self._observer: Callable[["TableWorld"], None] | None = None
+        self._observe_every = 8
         self.steps = 0
 
     def close(self) -> None:
@@ -223,12 +226,18 @@ class TableWorld:
 
     # --- physics ----------------------------------------------------------------------------------
 
+    def watch(self, observer: Callable[["TableWorld"], None] | None, every: int = 8) -> None:
+        """Call `observer(world)` every `every` physics steps (None to stop): for animating a run live."""
+        self._observer, self._observe_every = observer, max(1, every)
+
     def step(self, n: int = 1, record: Record | None = None, phase: str | None = None) -> None:
         for i in range(n):
             pb.stepSimulation(physicsClientId=self.c)
             self.steps += 1
             if record is not None and phase is not None and i % CONTROL_EVERY == 0:
                 self._note_contacts(record, phase)
+            if self._observer is not None and self.steps % self._observe_every == 0:
+                self._observer(self)
         if record is not None:
             record.steps += n
 

@@ -1,0 +1,62 @@
+"""The one executor interface: run a plan's steps on some backend, one at a time.
+
+An executor takes the scene the plan starts from, the skeleton and each step's normalised
+parameters, and runs step after step: it compiles each step's motion script from the scene it
+believes is current (what the simulator or perception says after the previous step), runs it,
+reports progress, and stops at once when `stop` is set. It never raises for a failed step: the
+outcome says what happened; it raises `ExecutionError` only for what prevents running at all
+(no connection, an unsafe waypoint refused before motion, a robot error).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from gsc.world.scene import Scene
+from gsc.world.skeleton import Step
+
+
+class ExecutionError(RuntimeError):
+    """Execution could not start or continue (safety refusal, lost connection, robot error)."""
+
+
+@dataclass(frozen=True)
+class StepReport:
+    index: int  # 0-based step number
+    step: Step
+    status: str  # "running" | "succeeded" | "failed" | "stopped"
+    reason: str = ""  # why it failed or stopped
+    scene: Scene | None = None  # the world after the step, when known
+
+
+@dataclass
+class ExecutionResult:
+    success: bool
+    reports: list[StepReport] = field(default_factory=list)  # the final report of every step that ran
+    scene: Scene | None = None  # the world at the end
+    stopped: bool = False
+
+    @property
+    def first_failure(self) -> StepReport | None:
+        return next((r for r in self.reports if r.status != "succeeded"), None)
+
+
+Progress = Callable[[StepReport], None]
+
+
+class Executor(Protocol):
+    name: str
+
+    def run(
+        self,
+        scene: Scene,
+        skeleton: Sequence[Step],
+        actions: np.ndarray,  # (K, 4) normalised parameters
+        progress: Progress | None = None,
+        stop: threading.Event | None = None,
+    ) -> ExecutionResult: ...

@@ -1,0 +1,127 @@
+"""Skill models: a tiny training run learns, checkpoints round-trip exactly, bad ones are refused."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gsc.data.collect import CollectConfig, collect
+from gsc.data.dataset import TransitionDataset
+from gsc.models import checkpoint as ckpt
+from gsc.models.checkpoint import CheckpointError
+from gsc.models.classifier import auroc
+from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig, token_mask
+from gsc.models.library import load_classifier, load_skill_model
+from gsc.models.skill import loss_weights, static_known, training_masks, untouched_rows
+from gsc.models.train import TrainConfig, train
+from gsc.world import encoding as E
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("models")
+    collect(CollectConfig(skill="pick", successes=30, out=str(root / "data"), seed=0, shard_size=10), progress=False)
+    cfg = TrainConfig(skill="pick", data=str(root / "data"), out=str(root / "models"), steps=300, batch=64, warmup=50,
+                      q_steps=300, q_batch=64, eval_every=100, threads=1)
+    return cfg, train(cfg, progress=False)
+
+
+def test_tiny_training_run_learns(trained):
+    cfg, report = trained
+    log = json.loads((cfg.directory / "train_log.json").read_text())
+    score = log["score"]["train"]
+    assert score[-1] < 0.8 * score[0], score
+    for name in ("score.safetensors", "score.json", "q.safetensors", "q.json", "loss.png", "card.md"):
+        assert (cfg.directory / name).exists(), name
+    assert "held-out accuracy" in (cfg.directory / "card.md").read_text().lower()
+    assert 0.0 <= report["held_out_accuracy"] <= 1.0
+
+
+def test_checkpoint_round_trip_is_exact(trained):
+    cfg, _ = trained
+    model = load_skill_model("pick", cfg.out)
+    again = load_skill_model("pick", cfg.out)
+    x, t = torch.randn(5, model.net.cfg.width), torch.rand(5)
+    parts = torch.tensor([JOINT, S_IN, S_OUT, JOINT, JOINT])
+    assert torch.equal(model.eps(x, t, parts), again.eps(x, t, parts))
+    q = load_classifier("pick", cfg.out)
+    s = torch.randn(3, E.STATE_DIM)
+    assert torch.equal(q(s, s), load_classifier("pick", cfg.out)(s, s))
+
+
+def test_bad_checkpoints_are_refused(trained, tmp_path):
+    cfg, _ = trained
+    src = cfg.directory
+    bad = tmp_path / "pick"
+    bad.mkdir()
+    for name in ("score.safetensors", "score.json"):
+        (bad / name).write_bytes((src / name).read_bytes())
+    (bad / "score.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        load_skill_model("pick", tmp_path)
+    (bad / "score.safetensors").write_bytes((src / "score.safetensors").read_bytes())
+    config = json.loads((src / "score.json").read_text())
+    for key, value, match in (("kind", "classifier", "kind"), ("normalisation", {"low": [0]}, "normalisation"),
+                              ("format", 99, "format"), ("skill", "push", "skill")):
+        (bad / "score.json").write_text(json.dumps({**config, key: value}))
+        with pytest.raises(CheckpointError, match=match):
+            load_skill_model("pick", tmp_path)
+    (bad / "score.json").write_text(json.dumps({**config, "architecture": {**config["architecture"], "hidden": 64}}))
+    with pytest.raises(CheckpointError, match="shape"):
+        load_skill_model("pick", tmp_path)
+    (bad / "score.json").write_text("{ nope")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_skill_model("pick", tmp_path)
+    with pytest.raises(CheckpointError, match="no checkpoint config"):
+        load_skill_model("place", tmp_path)
+
+
+def test_weights_file_holds_no_pickle(trained):
+    cfg, _ = trained
+    blob = (cfg.directory / "score.safetensors").read_bytes()
+    header_len = int.from_bytes(blob[:8], "little")
+    header = json.loads(blob[8 : 8 + header_len])  # safetensors: a JSON header, then raw tensor bytes
+    assert all("dtype" in v for k, v in header.items() if k != "__metadata__")
+
+
+def test_known_masks_follow_the_skill():
+    data_like = torch.zeros(4, E.ROWS, E.F)
+    data_like[:, 0, E.KIND_FEATURE["end_effector"]] = 1
+    data_like[:, 1, E.KIND_FEATURE["box"]] = 1
+    data_like[:, 2, E.KIND_FEATURE["table"]] = 1
+    known = static_known(data_like)
+    assert known[:, 0, list(E.STATIC_FEATURES)].all() and not known[:, 0, :7].any()  # static known, pose not
+    assert known[:, 5].all()  # an empty row is entirely known
+    rows = untouched_rows(data_like, moves=(0,))
+    assert rows[0].tolist() == [False, False, True, False, False, False, False, False]
+    parts, mask = training_masks(data_like, data_like, (0,), torch.Generator().manual_seed(0))
+    assert mask.shape == (4, 2 * E.STATE_DIM + 4) and not mask[:, E.STATE_DIM : E.STATE_DIM + 4].any()
+
+
+def test_loss_weights_give_the_action_a_third():
+    S, A = E.STATE_DIM, 4
+    parts = torch.tensor([JOINT, S_IN])
+    known = torch.zeros(2, 2 * S + A, dtype=torch.bool)
+    w = loss_weights(parts, known, S, A)
+    assert torch.allclose(w.sum(-1), torch.ones(2))
+    assert torch.isclose(w[0, S : S + A].sum(), torch.tensor(1 / 3)) and w[1, S:].sum() == 0
+
+
+def test_marginals_see_only_their_tokens():
+    mask = token_mask(torch.tensor([JOINT, S_IN, S_OUT]), 8)
+    assert mask[0].all() and mask[1, :8].all() and not mask[1, 8:].any() and mask[2, 9:].all() and not mask[2, :9].any()
+    net = ScoreNet(ScoreNetConfig(depth=1)).eval()
+    for p in net.parameters():  # leave adaLN-Zero's identity start so outputs depend on the inputs
+        torch.nn.init.normal_(p, std=0.1)
+    x = torch.randn(1, net.cfg.width)
+    y = x.clone()
+    y[:, E.STATE_DIM:] += 1.0  # change a and s'
+    t, part = torch.tensor([0.5]), torch.tensor([S_IN])
+    assert torch.allclose(net(x, t, part)[:, : E.STATE_DIM], net(y, t, part)[:, : E.STATE_DIM], atol=1e-6)
+
+
+def test_auroc():
+    assert auroc(torch.tensor([0.9, 0.8, 0.2, 0.1]), torch.tensor([1, 1, 0, 0])) == 1.0
+    assert auroc(torch.tensor([0.1, 0.2, 0.8, 0.9]), torch.tensor([1, 1, 0, 0])) == 0.0
+    assert auroc(torch.tensor([0.5, 0.5]), torch.tensor([1, 0])) == 0.5

@@ -1,0 +1,116 @@
+"""The planner's mechanics, with untrained networks: what is known, shapes, determinism, trace, guidance."""
+
+import numpy as np
+import pytest
+import torch
+
+from gsc.diffusion.chain import Link, compose_chain
+from gsc.diffusion.known import Known
+from gsc.diffusion.schedule import CosineSchedule
+from gsc.models.classifier import ClassifierConfig, SuccessClassifier
+from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.library import SkillLibrary
+from gsc.models.skill import SkillModel
+from gsc.planning.planner import PlanningError, PlanParams, plan
+from gsc.planning.problem import TableChainView, build, row_dims
+from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.tasks import TASKS, sample_scene
+
+
+@pytest.fixture(scope="module")
+def library():
+    torch.manual_seed(0)
+    cfg = ScoreNetConfig(depth=1, hidden=32, heads=2)
+    models = {s: SkillModel(s, ScoreNet(cfg).eval(), CosineSchedule(), PRIMITIVES[s].moves) for s in PRIMITIVES}
+    classifiers = {s: SuccessClassifier(ClassifierConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
+    return SkillLibrary(models, classifiers, root=None)
+
+
+def test_known_parts_follow_the_skills_semantics():
+    task = TASKS["hook_reach/1"]
+    scene = sample_scene(task, 0)
+    problem = build(scene, task.skeleton, [0.5] * 4)
+    lay = problem.layout
+    mask = problem.known.mask
+    hook, box, table = problem.row_of("hook"), problem.row_of("yellow_box"), problem.row_of("table")
+    assert mask[lay.state_slice(0)].all()  # the start state is given
+    s1 = mask[lay.state_slice(1)].reshape(E.ROWS, E.F)  # after pick(hook)
+    assert not s1[0, :7].any() and not s1[hook, :7].any()  # end effector and hook move
+    assert s1[box].all() and s1[table].all()  # the box and table do not, yet
+    assert s1[hook, list(E.STATIC_FEATURES)].all()  # sizes and kinds never change
+    s2 = mask[lay.state_slice(2)].reshape(E.ROWS, E.F)  # after pull(box, hook): the box moved
+    assert not s2[box, :7].any()
+    assert not mask[lay.action_slice(1)].any()
+    values = problem.known.values[lay.state_slice(3)].reshape(E.ROWS, E.F)
+    assert torch.allclose(values[table], torch.as_tensor(problem.start[table]))
+
+
+def test_links_see_their_skill_order():
+    scene = sample_scene("hook_reach/2", 0)
+    problem = build(scene, ["pick(hook)", "pull(yellow_box, hook)"], [0.5, 0.5])
+    perm = problem.perms[1]
+    assert [E.canonical_order(scene)[r - 1] for r in perm[1:3]] == ["yellow_box", "hook"]
+    assert torch.equal(problem.links[1].perm, torch.as_tensor(row_dims(perm)))
+
+
+def test_plan_shapes_determinism_and_known_dims(library):
+    task = TASKS["constrained_packing/2"]
+    scene = sample_scene(task, 0)
+    params = PlanParams(candidates=5, steps=4, trace=True)
+    a = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
+    b = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
+    K = len(task.skeleton)
+    assert a.candidate_actions.shape == (5, K, 4) and a.candidate_states.shape == (5, K + 1, E.ROWS, E.F)
+    assert a.trace.shape == (4, 5, build(scene, task.skeleton, [0.5] * K).layout.dim)
+    assert np.array_equal(a.candidate_actions, b.candidate_actions)
+    assert np.allclose(a.states[0], E.normalize(E.encode(scene)), atol=1e-6)  # the start state is exact
+    assert sorted(a.ranking.tolist()) == list(range(5))
+    assert np.all(np.diff(np.prod(a.candidate_scores[a.ranking], axis=1)) <= 1e-9)  # ranked by the product of Q
+    assert a.predicted_scene(K).names == scene.names
+
+
+def test_guidance_runs_through_the_networks(library):
+    task = TASKS["constrained_packing/2"]
+    scene = sample_scene(task, 0)
+    spec = {"kind": "spread_placements", "weight": 1.0}
+    p = plan(scene, task.skeleton, PlanParams(candidates=3, steps=3, constraints=(spec,), alpha=2.0), torch.Generator().manual_seed(0), library)
+    assert np.isfinite(p.candidate_actions).all()
+    with pytest.raises(ValueError, match="field 'weight'"):
+        PlanParams(constraints=({"kind": "spread_placements", "weight": -1.0},))
+
+
+def test_bad_parameters_and_skeletons(library):
+    scene = sample_scene("hook_reach/1", 0)
+    with pytest.raises(PlanningError, match="gamma"):
+        PlanParams(gamma=1.5)
+    with pytest.raises(PlanningError, match="sampler"):
+        PlanParams(sampler="magic")
+    with pytest.raises(ValueError, match="step 1"):
+        plan(scene, ["pick(yellow_box)"], PlanParams(candidates=2, steps=2), None, library)
+
+
+def test_table_view_reads_physical_positions():
+    scene = sample_scene("constrained_packing/2", 0)
+    problem = build(scene, TASKS["constrained_packing/2"].skeleton, [0.5] * 6)
+    x = problem.known.values[None].clone()
+    view = TableChainView(problem, x)
+    assert torch.allclose(view.position(0, "red_box"), torch.tensor([scene.get("red_box").pose.position], dtype=torch.float32), atol=1e-5)
+    assert view.place_steps() == [2, 4, 6]
+
+
+def test_chain_hands_known_values_clean_to_models_that_take_them():
+    seen = {}
+
+    class Recorder:
+        def eps(self, x, t, parts, known=None):
+            seen["x"], seen["known"] = x.clone(), known
+            return torch.zeros_like(x)
+
+    S, A = 2, 1
+    values = torch.tensor([1.0, 2.0, 0.0, 0.0, 0.0])
+    mask = torch.tensor([True, True, False, False, False])
+    chain = compose_chain({"m": Recorder()}, [Link("m")], S, A, known=Known(values, mask))
+    chain(torch.full((3, 5), 9.0), torch.full((3,), 0.5))
+    assert torch.equal(seen["x"][:, :2], torch.tensor([[1.0, 2.0]] * 3)) and (seen["x"][:, 2:] == 9.0).all()
+    assert seen["known"].shape == (3, 5) and seen["known"][:, :2].all() and not seen["known"][:, 2:].any()
