@@ -76,8 +76,9 @@ def _add_collect(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     from gsc.models.train import TrainConfig, train
 
+    parts = tuple(args.parts.split(",")) if args.parts else TrainConfig(skill=args.skill).parts
     config = TrainConfig(skill=args.skill, data=args.data, out=args.out, steps=args.steps, batch=args.batch,
-                         q_steps=args.q_steps, seed=args.seed, threads=args.threads, successes=args.successes)
+                         q_steps=args.q_steps, seed=args.seed, threads=args.threads, successes=args.successes, parts=parts)
     _write_json(None, train(config))
     return 0
 
@@ -93,6 +94,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--successes", type=int, default=None, help="train on the dataset prefix holding this many successes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--parts", default=None, help="retrain only these of q,dynamics (default: all three models)")
     p.set_defaults(func=_train)
 
 
@@ -118,6 +120,62 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
     check.add_argument("--json", default=None)
     check.set_defaults(func=_models_check)
+
+
+# --- gsc eval, gsc bench ----------------------------------------------------------------------
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from gsc.eval.evaluate import EvalConfig, evaluate
+
+    plan = json.loads(args.plan) if args.plan else {}
+    cem = json.loads(args.cem) if args.cem else {}
+    config = EvalConfig(task=args.task, planner=args.planner, trials=args.trials, workers=args.workers, seed=args.seed,
+                        out=args.out, best_of=args.best_of, plan=plan, cem=cem, models=args.models)
+    _write_json(None, evaluate(config)["summary"])
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from gsc.eval.report import build, markdown
+
+    print(markdown(build(args.results)))
+    return 0
+
+
+def _bench_sampler(args: argparse.Namespace) -> int:
+    import torch
+
+    from gsc.eval.bench_sampler import BenchConfig, run_bench
+
+    torch.set_num_threads(args.threads)
+    _write_json(args.json, run_bench(BenchConfig(precision=args.precision, models=args.models)))
+    return 0
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate a planner on a task in the simulator")
+    p.add_argument("--task", required=True)
+    p.add_argument("--planner", default="gsc", choices=["gsc", "random_cem", "policy_cem", "oracle"])
+    p.add_argument("--trials", type=int, default=100)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None)
+    p.add_argument("--best-of", type=int, default=5)
+    p.add_argument("--plan", default=None, help='GSC parameters as JSON, e.g. \'{"gamma": 0.5, "candidates": 32}\'')
+    p.add_argument("--cem", default=None, help="CEM parameters as JSON")
+    p.add_argument("--models", default=None)
+    p.set_defaults(func=_eval)
+    r = sub.add_parser("report", help="results -> markdown table, summary.json and a bar chart")
+    r.add_argument("--results", default="docs/results")
+    r.set_defaults(func=_report)
+    bench = sub.add_parser("bench", help="speed benchmarks").add_subparsers(dest="bench_cmd", required=True)
+    b = bench.add_parser("sampler", help="planner speed, side by side with the official structure")
+    b.add_argument("--json", default=None)
+    b.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    b.add_argument("--threads", type=int, default=2)
+    b.add_argument("--models", default=None)
+    b.set_defaults(func=_bench_sampler)
 
 
 # --- gsc toy ------------------------------------------------------------------------------------
@@ -146,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_collect(sub)
     _add_train(sub)
     _add_models(sub)
+    _add_eval(sub)
     _add_toy(sub)
     return parser
 

@@ -22,7 +22,28 @@ from gsc.world.skeleton import Step
 
 
 class ExecutionError(RuntimeError):
-    """Execution could not start or continue (safety refusal, lost connection, robot error)."""
+    """Execution could not start or continue (safety refusal, lost connection, robot error).
+
+    `result` holds what ran before the error (None when nothing did); `recover` names what the
+    operator can do about it, in words (None when nothing but fixing the input helps).
+    """
+
+    def __init__(self, message: str, *, result: "ExecutionResult | None" = None, recover: str | None = None):
+        super().__init__(message)
+        self.result = result
+        self.recover = recover
+
+
+class SafetyRefusal(ExecutionError):
+    """Refused before anything moved: a waypoint outside the workspace, or a failed dry run."""
+
+
+class ConnectionLost(ExecutionError):
+    """The robot stopped answering (or never answered): connect again before anything else."""
+
+
+class RobotError(ExecutionError):
+    """The robot reported an error (a reflex, a rejected command); `recover` says how to clear it."""
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import ClassifierConfig, SuccessClassifier
 from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.dynamics import DynamicsConfig, DynamicsModel
 from gsc.models.skill import SkillModel
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
@@ -60,13 +61,34 @@ def load_classifier(skill: str, root: str | Path | None = None) -> SuccessClassi
     return model
 
 
+def load_dynamics(skill: str, root: str | Path | None = None) -> DynamicsModel:
+    path = Path(root or DEFAULT_ROOT) / skill / "dynamics"
+    config = ckpt.read_config(path)
+    ckpt.expect(config, "kind", "dynamics", path)
+    ckpt.expect(config, "skill", skill, path)
+    ckpt.expect(config, "normalisation", E.NORMALISATION, path)
+    model = DynamicsModel(_dataclass_from(DynamicsConfig, config.get("architecture"), path))
+    ckpt.load_weights(path, model)
+    model.eval()
+    return model
+
+
 @dataclass
 class SkillLibrary:
     """Every skill's score model and classifier."""
 
     models: dict[str, SkillModel]
     classifiers: dict[str, SuccessClassifier]
-    root: Path
+    root: Path | None
+    _dynamics: dict[str, DynamicsModel] | None = None
+
+    def dynamics(self, skill: str) -> DynamicsModel:
+        """The skill's learned dynamics (for the CEM baselines), loaded on first use."""
+        if self._dynamics is None:
+            self._dynamics = {}
+        if skill not in self._dynamics:
+            self._dynamics[skill] = load_dynamics(skill, self.root)
+        return self._dynamics[skill]
 
     @staticmethod
     def load(root: str | Path | None = None, skills=SKILLS, precision: torch.dtype = torch.float32) -> "SkillLibrary":

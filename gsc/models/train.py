@@ -25,6 +25,7 @@ from gsc.diffusion.schedule import CosineSchedule
 from gsc.models import checkpoint as ckpt
 from gsc.models.classifier import ClassifierConfig, SuccessClassifier, auroc
 from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.dynamics import DynamicsConfig, DynamicsModel
 from gsc.models.skill import loss_weights, training_masks
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
@@ -45,9 +46,11 @@ class TrainConfig:
     q_steps: int = 4000
     q_batch: int = 512
     q_lr: float = 1e-3
+    dynamics_steps: int = 3000
     seed: int = 0
     threads: int = 2
     successes: int | None = None  # use the dataset prefix with this many successes (None: all shards)
+    parts: tuple[str, ...] = ("q", "dynamics", "score")  # which of the skill's models to train
     eval_every: int = 500
 
     @property
@@ -136,6 +139,8 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
 def held_out_loss(net, schedule, s, a, s2, moves, net_cfg, seed: int, repeats: int = 4) -> float:
     gen = torch.Generator().manual_seed(seed + 1)  # the same noise every evaluation: comparable points
     net.eval()
+    if len(s) == 0:
+        return float("nan")
     losses = []
     for _ in range(repeats):
         for i in range(0, len(s), 1024):
@@ -172,7 +177,7 @@ def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool =
             model.eval()
             with torch.no_grad():
                 held = float(torch.nn.functional.binary_cross_entropy_with_logits(
-                    model.logits(s_all[va], s2_all[va]), y_all[va], pos_weight=pos_weight))
+                    model.logits(s_all[va], s2_all[va]), y_all[va], pos_weight=pos_weight)) if len(va) else float("nan")
             history["step"].append(step + 1)
             history["train"].append(float(np.mean(running)))
             history["held_out"].append(held)
@@ -184,6 +189,39 @@ def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool =
     metrics = {"held_out_accuracy": float(((q > 0.5) == y).float().mean()), "held_out_auroc": auroc(q, y),
                "held_out_transitions": int(len(va)), "held_out_success_fraction": float(y.float().mean())}
     return model, {**history, **metrics}
+
+
+def train_dynamics(cfg: TrainConfig, data: TransitionDataset, progress: bool = True) -> tuple[DynamicsModel, dict]:
+    """s' = f(s, a) on every transition (the CEM baselines' model), MSE on the normalised state."""
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed + 11)
+    train_idx, held_idx = split(data)
+    s_all, s2_all = (torch.as_tensor(v).reshape(len(data), -1) for v in data.skill_states())
+    a_all = _tensor(data.data["action"])
+    tr, va = torch.as_tensor(np.flatnonzero(train_idx)), torch.as_tensor(np.flatnonzero(held_idx))
+    model = DynamicsModel(DynamicsConfig(state_dim=s_all.shape[1]))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.q_lr)
+    history = {"step": [], "train": [], "held_out": []}
+    running = []
+    bar = tqdm(range(cfg.dynamics_steps), desc=f"train {cfg.skill} dynamics", file=sys.stderr, disable=not progress)
+    for step in bar:
+        idx = tr[torch.randint(len(tr), (cfg.q_batch,), generator=gen)]
+        for group in opt.param_groups:
+            group["lr"] = cfg.q_lr * 0.5 * (1 + math.cos(math.pi * step / cfg.dynamics_steps))
+        loss = ((model(s_all[idx], a_all[idx]) - s2_all[idx]) ** 2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        running.append(loss.item())
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.dynamics_steps:
+            with torch.no_grad():
+                held = float(((model(s_all[va], a_all[va]) - s2_all[va]) ** 2).mean())
+            history["step"].append(step + 1)
+            history["train"].append(float(np.mean(running)))
+            history["held_out"].append(held)
+            running = []
+    model.eval()
+    return model, history
 
 
 def plot_losses(path: Path, skill: str, score_hist: dict, q_hist: dict) -> None:
@@ -198,7 +236,8 @@ def plot_losses(path: Path, skill: str, score_hist: dict, q_hist: dict) -> None:
         ax.plot(hist["step"], hist["held_out"], label="held out")
         ax.set_title(f"{skill}: {title}")
         ax.set_xlabel("step")
-        ax.set_yscale("log")
+        if all(v > 0 for v in hist["train"] + hist["held_out"]):
+            ax.set_yscale("log")
         ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -213,6 +252,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     summary = data.summary()
     common = {"skill": cfg.skill, "normalisation": E.NORMALISATION, "data": {"hash": data.digest(), **summary},
               "train_config": asdict(cfg)}
+    unknown = sorted(set(cfg.parts) - {"q", "dynamics", "score"})
+    if unknown:
+        raise ValueError(f"unknown model parts {unknown} (known: q, dynamics, score)")
+    if set(cfg.parts) != {"q", "dynamics", "score"}:
+        return _train_parts(cfg, data, common, progress)
     start = time.perf_counter()
     q_net, q_hist = train_classifier(cfg, data, progress)
     q_seconds = time.perf_counter() - start
@@ -221,6 +265,14 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         **common, "kind": "classifier", "architecture": q_net.cfg.to_json(),
         "metrics": {**q_metrics, "final_train_loss": q_hist["train"][-1], "final_held_out_loss": q_hist["held_out"][-1],
                     "training_seconds": q_seconds},
+    })
+
+    dyn_start = time.perf_counter()
+    dyn_net, dyn_hist = train_dynamics(cfg, data, progress)
+    ckpt.save(out / "dynamics", dyn_net, {
+        **common, "kind": "dynamics", "architecture": dyn_net.cfg.to_json(),
+        "metrics": {"final_train_mse": dyn_hist["train"][-1], "final_held_out_mse": dyn_hist["held_out"][-1],
+                    "training_seconds": time.perf_counter() - dyn_start},
     })
 
     def save_score(net: ScoreNet, step: int, hist: dict, seconds: float) -> None:
@@ -238,11 +290,33 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     score_seconds = time.perf_counter() - score_start
     save_score(score_net, cfg.steps, score_hist, score_seconds)
     plot_losses(out / "loss.png", cfg.skill, score_hist, q_hist)
-    (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist}, indent=1) + "\n")
+    (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist, "dynamics": dyn_hist}, indent=1) + "\n")
     report = {"skill": cfg.skill, "data": summary, "data_hash": data.digest(), "score_seconds": score_seconds,
               "q_seconds": q_seconds, "score_final_train": score_hist["train"][-1], "score_final_held_out": score_hist["held_out"][-1],
-              **q_metrics}
+              "dynamics_held_out_mse": dyn_hist["held_out"][-1], **q_metrics}
     write_card(out / "card.md", cfg, report)
+    return report
+
+
+def _train_parts(cfg: TrainConfig, data: TransitionDataset, common: dict, progress: bool) -> dict:
+    """Retrain only some of a skill's models (the others, and the card, stay as they are)."""
+    out, report = cfg.directory, {"skill": cfg.skill, "parts": list(cfg.parts)}
+    if "q" in cfg.parts:
+        start = time.perf_counter()
+        net, hist = train_classifier(cfg, data, progress)
+        metrics = {k: hist[k] for k in ("held_out_accuracy", "held_out_auroc", "held_out_transitions", "held_out_success_fraction")}
+        ckpt.save(out / "q", net, {**common, "kind": "classifier", "architecture": net.cfg.to_json(),
+                                   "metrics": {**metrics, "training_seconds": time.perf_counter() - start}})
+        report.update(metrics)
+    if "dynamics" in cfg.parts:
+        start = time.perf_counter()
+        net, hist = train_dynamics(cfg, data, progress)
+        ckpt.save(out / "dynamics", net, {**common, "kind": "dynamics", "architecture": net.cfg.to_json(),
+                                          "metrics": {"final_train_mse": hist["train"][-1], "final_held_out_mse": hist["held_out"][-1],
+                                                      "training_seconds": time.perf_counter() - start}})
+        report["dynamics_held_out_mse"] = hist["held_out"][-1]
+    if "score" in cfg.parts:
+        raise ValueError("the score network is trained together with the rest (leave --parts out)")
     return report
 
 
@@ -255,6 +329,7 @@ def write_card(path: Path, cfg: TrainConfig, r: dict) -> None:
 - Data: {d['transitions']} transitions ({d['successes']} successes, {d['transitions'] - d['successes']} failures) in {d['shards']} shards, hash `{r['data_hash']}`; variants {variants}.
 - Held out: episodes with number % 10 == 9 ({r['held_out_transitions']} transitions).
 - Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}): {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
+- Dynamics s' = f(s, a) for the CEM baselines (MLP, all transitions): {cfg.dynamics_steps} steps, held-out MSE {r['dynamics_held_out_mse']:.5f}.
 - Q(s, s') (MLP over s, s', s' - s): {cfg.q_steps} steps of batch {cfg.q_batch} in {r['q_seconds'] / 60:.1f} min. Held-out accuracy {r['held_out_accuracy']:.3f}, AUROC {r['held_out_auroc']:.3f} (successes are {r['held_out_success_fraction']:.2f} of the held-out set).
 - Most common failures in the data:
 {failures}

@@ -92,7 +92,7 @@ class PlanParams:
 class Plan:
     scene: Scene
     skeleton: Skeleton
-    params: PlanParams
+    params: PlanParams  # (a CEM baseline's plan carries its CEMParams)
     actions: np.ndarray  # (K, 4) normalised parameters of the chosen candidate
     states: np.ndarray  # (K + 1, R, F) its predicted states, canonical order, normalised
     scores: np.ndarray  # (K,) Q(s, s') per link
@@ -131,6 +131,27 @@ class Plan:
         return E.decode(self.states[k], self.scene)
 
 
+def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Generator, library: SkillLibrary,
+                 record=None) -> torch.Tensor:
+    """`params.candidates` denoised chains for the problem, (N, D), known parts exact."""
+    missing = sorted({s.primitive for s in problem.skeleton} - set(library.models))
+    if missing:
+        raise PlanningError(f"no skill model for {missing}")
+    chain = compose_chain(library.models, problem.links, E.STATE_DIM, 4, known=problem.known)
+    schedule = library.models[problem.skeleton[0].primitive].schedule
+    eps_fn = chain
+    guiding = bool(params.constraints) and params.alpha > 0
+    if guiding:
+        log_h = compile_constraints(params.constraints, lambda x0: TableChainView(problem, x0))
+        eps_fn = guided(problem.known.wrap(chain, schedule), schedule, log_h, params.alpha)
+    eps_fn = problem.known.wrap(eps_fn, schedule)
+    x_T = torch.randn(params.candidates, problem.layout.dim, generator=generator)
+    corrector = Langevin(params.corrector) if params.corrector else None
+    with torch.inference_mode(not guiding):
+        x0 = SAMPLERS[params.sampler](eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector)
+    return problem.known.apply(x0.detach()).clamp(-1.0, 1.0)
+
+
 def plan(
     scene: Scene,
     skeleton,
@@ -144,18 +165,6 @@ def plan(
     library = library or SkillLibrary.load()
     generator = generator or torch.Generator().manual_seed(0)
     problem = build(scene, skeleton, params.link_gammas(len(tuple(skeleton))))
-    missing = sorted({s.primitive for s in problem.skeleton} - set(library.models))
-    if missing:
-        raise PlanningError(f"no skill model for {missing}")
-    chain = compose_chain(library.models, problem.links, E.STATE_DIM, 4, known=problem.known)
-    schedule = library.models[problem.skeleton[0].primitive].schedule
-    eps_fn = chain
-    if params.constraints and params.alpha > 0:
-        log_h = compile_constraints(params.constraints, lambda x0: TableChainView(problem, x0))
-        eps_fn = guided(problem.known.wrap(chain, schedule), schedule, log_h, params.alpha)
-    eps_fn = problem.known.wrap(eps_fn, schedule)
-    N, D = params.candidates, problem.layout.dim
-    x_T = torch.randn(N, D, generator=generator)
     frames: list[np.ndarray] = []
 
     def record(info: dict) -> None:
@@ -164,16 +173,12 @@ def plan(
         if callback is not None:
             callback(info)
 
-    corrector = Langevin(params.corrector) if params.corrector else None
-    sampler = SAMPLERS[params.sampler]
     t0 = time.perf_counter()
-    with torch.inference_mode(not (params.constraints and params.alpha > 0)):
-        x0 = sampler(eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector)
+    x0 = sample_chain(problem, params, generator, library, record)
     sampling = time.perf_counter() - t0
-    x0 = problem.known.apply(x0.detach()).clamp(-1.0, 1.0)
     scores = score_candidates(problem, x0, library)  # (N, K)
     ranking = np.argsort(-np.prod(scores, axis=1), kind="stable")
-    K = problem.num_links
+    N, K = params.candidates, problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     actions = problem.layout.actions(x0).numpy()
     best = ranking[0]

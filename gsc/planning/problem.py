@@ -58,13 +58,18 @@ class ChainProblem:
         return self.layout.state(x, k - 1)[:, dims], self.layout.state(x, k)[:, dims]
 
 
-def build(scene: Scene, skeleton, gammas) -> ChainProblem:
-    """The chain for `skeleton` from `scene`; `gammas` one per link (the last one is unused)."""
+def build(scene: Scene, skeleton, gammas, start: np.ndarray | None = None) -> ChainProblem:
+    """The chain for `skeleton` from `scene`; `gammas` one per link (the last one is unused).
+
+    `start` (R, F), when given, replaces the scene's own encoding as s0 (a predicted state, as the
+    CEM baselines' policy prior uses); the skeleton is then not checked against the scene.
+    """
     steps = parse(skeleton)
-    validate(steps, scene)
+    if start is None:
+        validate(steps, scene)
     K = len(steps)
     layout = ChainLayout(E.STATE_DIM, A, K)
-    start = E.normalize(E.encode(scene)).astype(np.float32)  # (R, F)
+    start = (E.normalize(E.encode(scene)) if start is None else np.asarray(start)).astype(np.float32)  # (R, F)
     occupied = E.occupied(scene)
     perms, links, moved = [], [], [set()]
     for k, step in enumerate(steps):

@@ -1,0 +1,142 @@
+"""`gsc bench sampler`: planner speed, measured side by side in one run on this machine.
+
+On one 8-link skeleton (constrained_packing/3: pick/place x 4) with 32 candidates:
+
+- `time_fast_s`, `time_ancestral_s`: wall time of a whole plan (marginals, known values and a
+  spread-placements constraint with its autograd guidance included) with the default fast
+  sampler and with the paper's 128-step ancestral sampler;
+- `speedup_vs_official_structure`: the official code's sampler structure, timed on the same
+  machine: a 24-block, 16-head, hidden-128 network, 256 steps, one network call per link per step
+  on 32 candidates (a few of its steps are timed and extrapolated to 256), divided by `time_fast_s`;
+- `matmul_fraction`: the fast plan's useful FLOP/s (the network's matrix-multiply FLOPs per forward
+  times the forwards it made, over its wall time) divided by this machine's matmul FLOP/s measured
+  now, at the same precision, on matrices of the network's own shapes;
+- `fast_over_ancestral_cost`, `cost_k16_over_k8` (the fast plan on 16 links over 8).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import torch
+
+from gsc.diffusion.schedule import CosineSchedule
+from gsc.models.dit import JOINT, ScoreNet, ScoreNetConfig
+from gsc.models.library import SkillLibrary
+from gsc.planning.planner import PlanParams, plan
+from gsc.world.tasks import TASKS, sample_scene
+
+OFFICIAL = ScoreNetConfig(hidden=128, depth=24, heads=16)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    candidates: int = 32
+    official_steps_timed: int = 3
+    repeats: int = 2
+    models: str | None = None
+    precision: str = "fp32"  # "fp32" or "bf16": the network's compute precision
+
+
+def matmul_flops_per_row(cfg: ScoreNetConfig) -> float:
+    """Multiply-add FLOPs of one transition (17 tokens) through the network, attention included."""
+    h, T = cfg.hidden, 2 * cfg.rows + 1
+    mlp = int(h * cfg.mlp_ratio)
+    per_token = 2 * (h * 3 * h + h * h + h * mlp + mlp * h)  # qkv, proj, MLP
+    attention = 2 * 2 * T * h  # scores and weighted sum, per token
+    adaln = 2 * h * 6 * h / T  # one per row, spread over its tokens
+    blocks = cfg.depth * T * (per_token + attention + adaln)
+    embed_out = 2 * T * (2 * cfg.features * h + h * cfg.features)
+    return float(blocks + embed_out)
+
+
+class CountingModel:
+    """Wraps a link model and counts the rows it serves (to turn forwards into FLOPs)."""
+
+    def __init__(self, model):
+        self.model, self.rows, self.skill = model, 0, model.skill
+        self.schedule, self.net = model.schedule, model.net
+
+    def eps(self, x, t, parts, known=None):
+        self.rows += x.shape[0]
+        return self.model.eps(x, t, parts, known)
+
+
+def machine_matmul_flops(cfg: ScoreNetConfig, rows: int, dtype: torch.dtype, seconds: float = 1.0) -> float:
+    """FLOP/s of the network's own matrix shapes (tokens x hidden @ hidden x 4 hidden, ...) at `dtype`."""
+    T = rows * (2 * cfg.rows + 1)
+    h, m = cfg.hidden, int(cfg.hidden * cfg.mlp_ratio)
+    shapes = [(T, h, 3 * h), (T, h, h), (T, h, m), (T, m, h)]
+    mats = [(torch.randn(a, b, dtype=dtype), torch.randn(b, c, dtype=dtype)) for a, b, c in shapes]
+    flops = sum(2 * a * b * c for a, b, c in shapes)
+    for x, w in mats:
+        x @ w
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for x, w in mats:
+            x @ w
+        n += 1
+    return n * flops / (time.perf_counter() - start)
+
+
+def time_official_structure(cfg: BenchConfig, links: int) -> float:
+    """Seconds for a 256-step, one-call-per-link-per-step plan with the official 24-block network."""
+    net = ScoreNet(OFFICIAL).eval()
+    x = torch.randn(cfg.candidates, OFFICIAL.width)
+    parts = torch.full((cfg.candidates,), JOINT, dtype=torch.long)
+    t = torch.full((cfg.candidates,), 0.5)
+    with torch.inference_mode():
+        net(x, t, parts)  # warm up
+        start = time.perf_counter()
+        for _ in range(cfg.official_steps_timed):
+            for _ in range(links):  # one network call per link, one after the other
+                net(x, t, parts)
+        per_step = (time.perf_counter() - start) / cfg.official_steps_timed
+    return per_step * 256
+
+
+def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
+    precision = {"fp32": torch.float32, "bf16": torch.bfloat16}[cfg.precision]
+    library = SkillLibrary.load(cfg.models, ("pick", "place"), precision=precision)
+    counting = {k: CountingModel(m) for k, m in library.models.items()}
+    counted = SkillLibrary(counting, library.classifiers, library.root)
+    task = TASKS["constrained_packing/3"]
+    scene = sample_scene(task, 0)
+    constraint = ({"kind": "spread_placements", "weight": 1.0},)
+
+    def timed(skeleton, sampler: str) -> tuple[float, int]:
+        best, rows = float("inf"), 0
+        for r in range(cfg.repeats):
+            for m in counting.values():
+                m.rows = 0
+            params = PlanParams(sampler=sampler, candidates=cfg.candidates, constraints=constraint)
+            start = time.perf_counter()
+            plan(scene, skeleton, params, torch.Generator().manual_seed(r), counted)
+            best = min(best, time.perf_counter() - start)
+            rows = sum(m.rows for m in counting.values())
+        return best, rows
+
+    eight = task.skeleton
+    sixteen = tuple(eight) + tuple(eight)
+    fast, fast_rows = timed(eight, "fast")
+    ancestral, _ = timed(eight, "ancestral")
+    fast16, _ = timed(sixteen, "fast")
+    official = time_official_structure(cfg, len(eight))
+    net_cfg = next(iter(library.models.values())).net.cfg
+    useful = fast_rows * matmul_flops_per_row(net_cfg) / fast
+    machine = machine_matmul_flops(net_cfg, rows=cfg.candidates * 22, dtype=precision)
+    return {
+        "time_fast_s": fast,
+        "time_ancestral_s": ancestral,
+        "official_structure_s": official,
+        "speedup_vs_official_structure": official / fast,
+        "matmul_fraction": useful / machine,
+        "useful_gflops": useful / 1e9,
+        "machine_matmul_gflops": machine / 1e9,
+        "fast_over_ancestral_cost": fast / ancestral,
+        "cost_k16_over_k8": fast16 / fast,
+        "config": {"candidates": cfg.candidates, "links": len(eight), "precision": cfg.precision,
+                   "fast_steps": PlanParams().num_steps, "ancestral_steps": PlanParams(sampler="ancestral").num_steps,
+                   "threads": torch.get_num_threads()},
+    }

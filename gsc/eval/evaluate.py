@@ -1,0 +1,168 @@
+"""`gsc eval --task T --planner P --trials N --workers W --seed S --out PATH`.
+
+Trial i draws its scene with seed (S, i) and runs in a fresh PyBullet world, so its result does
+not depend on which worker ran it or what ran before. A plan is executed open loop in the
+simulator (gsc.execution.sim); the trial succeeds when every step succeeds and the task's goal
+predicates hold at the end.
+
+Planners:
+- `gsc`: the GSC planner. Its top-ranked candidate executed once is the single-shot result (the
+  headline number); `best_of` top candidates tried in turn from the same start give best-of-k,
+  reported separately.
+- `random_cem`, `policy_cem`: the CEM baselines (gsc.planning.cem).
+- `oracle`: the scripted oracle with simulator access (gsc.world.oracle), the upper reference.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gsc.execution.sim import SimExecutor
+from gsc.runner import LocalRunner
+from gsc.world import predicates as P
+from gsc.world.sim import TableWorld
+from gsc.world.tasks import get, sample_scene
+
+PLANNERS = ("gsc", "random_cem", "policy_cem", "oracle")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    task: str
+    planner: str = "gsc"
+    trials: int = 100
+    workers: int = 1
+    seed: int = 0
+    out: str | None = None
+    best_of: int = 5
+    plan: dict = field(default_factory=dict)  # PlanParams fields for gsc
+    cem: dict = field(default_factory=dict)  # CEMParams fields for the CEM planners
+    models: str | None = None
+
+    def __post_init__(self):
+        get(self.task)
+        if self.planner not in PLANNERS:
+            raise ValueError(f"unknown planner {self.planner!r} (known: {', '.join(PLANNERS)})")
+        if self.trials < 1 or self.workers < 1 or self.best_of < 1:
+            raise ValueError("trials, workers and best_of must be positive")
+
+
+_LIBRARIES: dict = {}
+
+
+def _library(root):
+    from gsc.models.library import SkillLibrary
+
+    if root not in _LIBRARIES:
+        torch.set_num_threads(1)
+        _LIBRARIES[root] = SkillLibrary.load(root)
+    return _LIBRARIES[root]
+
+
+def trial_seed(seed: int, i: int) -> int:
+    return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+
+
+def _execute(world: TableWorld, task, scene, skeleton, actions) -> dict:
+    result = SimExecutor(world).run(scene, skeleton, actions)
+    goal_failures = P.failing(result.scene, task.goal) if result.success else []
+    failure = result.first_failure
+    return {
+        "success": bool(result.success and not goal_failures),
+        "failed_step": None if failure is None else failure.index + 1,
+        "failed_primitive": None if failure is None else failure.step.primitive,
+        "reason": (failure.reason if failure else ("goal not met: " + ", ".join(goal_failures) if goal_failures else "")),
+    }
+
+
+def run_trial(job: tuple[EvalConfig, int]) -> dict:
+    config, i = job
+    task = get(config.task)
+    seed = trial_seed(config.seed, i)
+    scene = sample_scene(task, seed)
+    record: dict = {"trial": i, "seed": seed}
+    with TableWorld() as world:
+        start = time.perf_counter()
+        if config.planner == "oracle":
+            from gsc.world.oracle import solve
+
+            result = solve(scene, task.skeleton, task.goal, world, np.random.default_rng(seed))
+            record.update(success=result.success, planning_s=time.perf_counter() - start, executions=result.executions,
+                          failed_step=None, failed_primitive=None,
+                          reason="" if result.success else ("goal not met: " + ", ".join(result.goal_failures) if result.goal_failures else "no step sequence found"))
+            return record
+        library = _library(config.models)
+        generator = torch.Generator().manual_seed(seed)
+        if config.planner == "gsc":
+            from gsc.planning.planner import PlanParams, plan
+
+            p = plan(scene, task.skeleton, PlanParams(**config.plan), generator, library)
+        else:
+            from gsc.planning.cem import CEMParams, cem_plan
+
+            prior = "random" if config.planner == "random_cem" else "policy"
+            p = cem_plan(scene, task.skeleton, CEMParams(prior=prior, **config.cem), generator, library)
+        record["planning_s"] = time.perf_counter() - start
+        record["scores"] = [float(v) for v in p.scores]
+        record["score"] = p.score
+        record.update(_execute(world, task, scene, p.skeleton, p.actions))
+        if config.planner == "gsc":
+            attempts = [record["success"]]
+            for rank in range(1, min(config.best_of, len(p.ranking))):
+                if any(attempts):
+                    break
+                attempts.append(_execute(world, task, scene, p.skeleton, p.candidate(rank).actions)["success"])
+            record["best_of_k_success"] = bool(any(attempts))
+            record["attempts"] = len(attempts)
+            record["candidate_scores"] = [float(np.prod(p.candidate_scores[j])) for j in p.ranking]
+    return record
+
+
+def summarise(records: list[dict], config: EvalConfig) -> dict:
+    n = len(records)
+    out = {"task": config.task, "planner": config.planner, "trials": n,
+           "success": sum(r["success"] for r in records) / n,
+           "planning_s_mean": float(np.mean([r["planning_s"] for r in records]))}
+    if config.planner == "gsc":
+        out["best_of_k_success"] = sum(r["best_of_k_success"] for r in records) / n
+        out["best_of"] = config.best_of
+    failures: dict[str, int] = {}
+    for r in records:
+        if not r["success"]:
+            key = f"step {r['failed_step']} {r['failed_primitive']}: {_cause(r['reason'])}" if r["failed_step"] else _cause(r["reason"])
+            failures[key] = failures.get(key, 0) + 1
+    out["failures"] = dict(sorted(failures.items(), key=lambda kv: -kv[1]))
+    return out
+
+
+def _cause(reason: str) -> str:
+    """A reason with its numbers dropped, so failures group by cause."""
+    import re
+
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason)[:80]
+
+
+def evaluate(config: EvalConfig, progress: bool = True, runner=None) -> dict:
+    runner = runner or LocalRunner(config.workers)
+    records: dict[int, dict] = {}
+    bar = tqdm(total=config.trials, desc=f"eval {config.task} {config.planner}", file=sys.stderr, disable=not progress)
+    for (_, i), record in runner.run(run_trial, ((config, i) for i in range(config.trials))):
+        records[i] = record
+        ok = sum(r["success"] for r in records.values())
+        bar.update()
+        bar.set_postfix(success=f"{ok}/{len(records)}")
+    bar.close()
+    ordered = [records[i] for i in range(config.trials)]
+    report = {"config": asdict(config), "summary": summarise(ordered, config), "trials": ordered}
+    if config.out:
+        Path(config.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(config.out).write_text(json.dumps(report, indent=1) + "\n")
+    return report

@@ -1,0 +1,46 @@
+"""Evaluation: a two-trial run for each planner, and the report built from small results files."""
+
+import json
+
+import pytest
+
+from gsc.eval.evaluate import EvalConfig, evaluate, trial_seed
+from gsc.eval.report import build, markdown
+
+
+@pytest.mark.parametrize("planner", ["gsc", "random_cem", "policy_cem", "oracle"])
+def test_two_trial_evaluation(tmp_path, tiny_models, planner):
+    out = tmp_path / "hook_reach_1" / f"{planner}.json"
+    config = EvalConfig(task="hook_reach/1", planner=planner, trials=2, seed=0, out=str(out), models=str(tiny_models),
+                        plan={"candidates": 4, "steps": 3}, cem={"population": 64, "iterations": 2, "elites": 4}, best_of=2)
+    report = evaluate(config, progress=False)
+    summary = report["summary"]
+    assert summary["trials"] == 2 and 0.0 <= summary["success"] <= 1.0
+    for r in report["trials"]:
+        assert r["seed"] == trial_seed(0, r["trial"]) and r["planning_s"] >= 0.0
+        assert r["success"] or r["reason"]
+    if planner == "gsc":
+        assert all(1 <= r["attempts"] <= 2 for r in report["trials"]) and "best_of_k_success" in summary
+    saved = json.loads(out.read_text())
+    assert saved["summary"] == summary
+    again = evaluate(config, progress=False)  # same seeds, same results
+    assert [r["success"] for r in again["trials"]] == [r["success"] for r in report["trials"]]
+
+
+def test_report_builds_from_results(tmp_path):
+    def write(task, planner, success, best=None):
+        d = tmp_path / task.replace("/", "_")
+        d.mkdir(exist_ok=True)
+        summary = {"task": task, "planner": planner, "trials": 4, "success": success}
+        if best is not None:
+            summary["best_of_k_success"] = best
+        (d / f"{planner}.json").write_text(json.dumps({"summary": summary, "trials": []}))
+
+    write("hook_reach/1", "gsc", 0.75, 1.0)
+    write("hook_reach/1", "random_cem", 0.25)
+    write("constrained_packing/2", "policy_cem", 0.5)
+    summary = build(tmp_path)
+    assert summary["tasks"]["hook_reach/1"] == {"gsc": 0.75, "gsc_best_of_k": 1.0, "trials": 4, "gsc_trials": 4, "random_cem": 0.25, "random_cem_trials": 4}
+    table = markdown(summary)
+    assert "| hook_reach/1 | 0.75 | 1.00 | 0.25 | - | - | 0.84 | 0.88 | 0.54 | 4 |" in table
+    assert (tmp_path / "success.png").stat().st_size > 1000 and json.loads((tmp_path / "summary.json").read_text()) == summary

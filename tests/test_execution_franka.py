@@ -1,0 +1,259 @@
+"""The Franka executor against franky-sim (a simulated FR3 speaking the libfranka protocol) on loopback.
+
+Frame facts these tests rely on, read from franky-sim: the FR3 starts with its end effector at
+about (0.554, 0, 0.521) in its base frame pointing straight down, and its end-effector frame
+(`F_T_EE`, the Franka Hand's default) is the flange turned by -45 deg about z and moved 0.1034 m
+along z; the simulated Panda's tool point is 0.105 m along the same axis, so the tool sits
+1.6 mm beyond the robot's end-effector frame.
+"""
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from gsc.execution.base import ConnectionLost, ExecutionError, SafetyRefusal
+from gsc.execution.safety import RobotCalibration, Workspace
+from gsc.world.poses import Pose, from_yaw
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import Scene, make_object, resting_pose
+from gsc.world.skeleton import parse
+
+franky = pytest.importorskip("franky")
+pytest.importorskip("franky_sim")
+
+from gsc.execution.franka import FrankaExecutor  # noqa: E402
+from gsc.execution.simserver import FrankySim  # noqa: E402
+
+F_T_EE_FR3 = Pose.make((0.0, 0.0, 0.1034), from_yaw(-math.pi / 4))  # franky-sim's (and Desk's) Franka Hand
+CALIBRATION = "assets/calibration/robot_identity.json"
+
+
+def at(name, x, y, yaw=0.0):
+    o = make_object(name, Pose())
+    return make_object(name, resting_pose(o.kind, o.size, x, y, yaw))
+
+
+SCENE = Scene((at("red_box", 0.5, 0.1, 0.3), at("hook", 0.45, -0.25)))
+PICK_PLACE = parse(["pick(red_box)", "place(red_box, table)"])
+
+
+@pytest.fixture(scope="module")
+def plan(world):
+    """Heuristic actions for pick(red_box), place(red_box, table), each from the scene the last leaves."""
+    actions, scene = [], SCENE
+    for step in PICK_PLACE:
+        prim = PRIMITIVES[step.primitive]
+        actions.append(prim.heuristic(scene, step.args, np.random.default_rng(0)))
+        scene = prim.execute(world, scene, step.args, actions[-1]).scene
+    return np.array(actions)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with FrankySim() as server:
+        yield server
+
+
+@pytest.fixture
+def fresh_sim():
+    with FrankySim() as server:
+        yield server
+
+
+@pytest.fixture
+def executor(sim, world):
+    ex = FrankaExecutor(sim.host, CALIBRATION, speed=1.0, world=world)
+    ex.connect()
+    yield ex
+    ex.disconnect()
+
+
+def test_pick_and_place_reaches_every_waypoint(executor, plan):
+    reports = []
+    executor.arm()
+    result = executor.run(SCENE, PICK_PLACE, plan, progress=reports.append)
+    assert result.success, result.first_failure
+    assert [(r.index, r.status) for r in reports] == [(0, "running"), (0, "succeeded"), (1, "running"), (1, "succeeded")]
+    assert not executor.armed  # one arming, one run
+    # every move of the dry run's scripts was sent, in order, and reached within 2 mm and 0.5 deg
+    sent = [m.target for m in executor.moves]
+    scripted = [c.pose for s in executor.prepare(SCENE, PICK_PLACE, plan).scripts for c in s.moves()]
+    assert len(sent) == 6 and all(a.distance(b)[0] < 0.02 for a, b in zip(sent, scripted))
+    # independently of the executor's frame code: the FR3's own report, turned into the tool point
+    ee_to_tool = F_T_EE_FR3.inverse() * RobotCalibration().flange_to_tool
+    for m in executor.moves:
+        d, a = (m.ee_in_base * ee_to_tool).distance(m.target)
+        assert d < 0.002 and a < math.radians(0.5), (m.phase, d, a)
+    # the gripper: open, grasp the box across its 5.5 cm side, open again
+    assert [(g.action, round(g.width, 3)) for g in executor.grips] == [("open", 0.08), ("grasp", 0.055), ("open", 0.08)]
+    assert all(g.ok for g in executor.grips) and abs(executor.grips[1].measured - 0.055) < 0.01
+    # the scene after each step: the box in hand after the pick, on the table after the place
+    assert reports[1].scene.held == "red_box" and reports[3].scene.held is None
+    assert result.scene.tool.distance(executor.tool_pose())[0] < 1e-3
+
+
+def test_a_shifted_base_is_commanded_in_the_robot_frame(sim, world, plan):
+    # the robot base stands 4 cm behind and 2 cm left of the world origin, turned by 5 degrees
+    base_in_world = Pose.make((-0.04, 0.02, 0.0), from_yaw(math.radians(5.0)))
+    calib = RobotCalibration(world_to_base=base_in_world.inverse())
+    ex = FrankaExecutor(sim.host, calib, speed=1.0, world=world)
+    ex.connect()
+    try:
+        ex.arm()
+        result = ex.run(SCENE, PICK_PLACE[:1], plan[:1])
+        assert result.success, result.first_failure
+        ee_to_tool = F_T_EE_FR3.inverse() * calib.flange_to_tool
+        for m in ex.moves:
+            want = base_in_world.inverse().matrix() @ m.target.matrix()  # numpy, not the executor's Pose code
+            got = (m.ee_in_base * ee_to_tool).matrix()
+            assert np.abs(want[:3, 3] - got[:3, 3]).max() < 0.002
+            assert np.abs(want[:3, :3] - got[:3, :3]).max() < 0.01
+    finally:
+        ex.disconnect()
+
+
+def test_stop_halts_the_arm_mid_motion(sim, world, plan):
+    ex = FrankaExecutor(sim.host, CALIBRATION, speed=0.3, world=world)
+    ex.connect()
+    try:
+        def stop_during_the_approach():
+            while len(ex.moves) < 1:
+                time.sleep(0.005)
+            time.sleep(0.3)
+            ex.stop()
+
+        ex.arm()
+        threading.Thread(target=stop_during_the_approach, daemon=True).start()
+        result = ex.run(SCENE, PICK_PLACE, plan)
+        assert result.stopped and not result.success
+        assert [r.status for r in result.reports] == ["stopped"] and "approach" in result.reports[0].reason
+        assert len(ex.moves) == 1 and ex.grips[0].action == "open" and len(ex.grips) == 1  # nothing sent after Stop
+        stop = ex.last_stop
+        assert stop is not None and stop.preempted - stop.requested < 0.1 and stop.latency < 1.0
+        approach = PRIMITIVES["pick"].compile(SCENE, ("red_box",), PRIMITIVES["pick"].scale(plan[0])).moves()[-2]
+        here = ex.tool_pose()
+        assert here.distance(approach.pose)[0] > 0.05 and here.position[2] > approach.pose.position[2] + 0.05
+        time.sleep(0.3)
+        assert ex.tool_pose().distance(here)[0] < 1e-3  # it holds still
+        # left safe: no errors, disarmed, and it can be armed and moved again
+        assert not ex.armed
+        ex.arm()
+        again = ex.run(SCENE, PICK_PLACE[:1], plan[:1])
+        assert again.success, again.first_failure
+    finally:
+        ex.disconnect()
+
+
+def test_a_killed_simulator_is_reported_within_5_s(fresh_sim, world, plan):
+    ex = FrankaExecutor(fresh_sim.host, CALIBRATION, speed=0.3, world=world)
+    ex.connect()
+    killed = []
+
+    def kill_during_the_approach():
+        while len(ex.moves) < 1:
+            time.sleep(0.005)
+        time.sleep(0.2)
+        fresh_sim.kill()
+        killed.append(time.monotonic())
+
+    reports = []
+    ex.arm()
+    threading.Thread(target=kill_during_the_approach, daemon=True).start()
+    with pytest.raises(ConnectionLost, match="lost the connection") as info:
+        ex.run(SCENE, PICK_PLACE, plan, progress=reports.append)
+    reported = time.monotonic() - killed[0]
+    assert reported < 5.0, reported
+    assert info.value.recover and info.value.result is not None
+    assert reports[-1].status == "failed" and "lost the connection" in reports[-1].reason
+    assert not ex.connected and not ex.armed
+    with pytest.raises(ExecutionError, match="not connected"):
+        ex.run(SCENE, PICK_PLACE, plan)
+
+
+def test_a_frozen_robot_is_reported_within_5_s(fresh_sim, world, plan):
+    """SIGSTOP: the robot stops answering without closing anything, as with a pulled cable."""
+    ex = FrankaExecutor(fresh_sim.host, CALIBRATION, speed=0.3, world=world)
+    ex.connect()
+    frozen = []
+
+    def freeze_during_the_approach():
+        while len(ex.moves) < 1:
+            time.sleep(0.005)
+        time.sleep(0.2)
+        fresh_sim.freeze()
+        frozen.append(time.monotonic())
+
+    ex.arm()
+    threading.Thread(target=freeze_during_the_approach, daemon=True).start()
+    with pytest.raises(ConnectionLost):
+        ex.run(SCENE, PICK_PLACE, plan)
+    assert time.monotonic() - frozen[0] < 5.0
+
+
+def test_a_waypoint_outside_the_workspace_is_refused_before_any_motion(sim, world, plan):
+    # a fence at y = 0.05: the box at y = 0.1 cannot be reached inside it
+    calib = RobotCalibration(workspace=Workspace(high=(0.85, 0.05, 0.70)))
+    ex = FrankaExecutor(sim.host, calib, speed=1.0, world=world)
+    ex.connect()
+    try:
+        before = ex.tool_pose()
+        ex.arm()
+        with pytest.raises(SafetyRefusal, match=r"step 1, command \d+ .*y = 0\.\d+ m is outside the workspace box"):
+            ex.run(SCENE, PICK_PLACE, plan)
+        assert ex.moves == [] and ex.grips == []
+        assert ex.tool_pose().distance(before)[0] < 1e-4  # nothing moved
+        assert not ex.armed
+    finally:
+        ex.disconnect()
+
+
+def test_a_plan_that_fails_in_simulation_is_refused_unless_overridden(sim, world):
+    miss = np.array([[1.0, 1.0, 0.0, 0.0]])  # grasp 20 cm beside the box: the fingers close on nothing
+    ex = FrankaExecutor(sim.host, CALIBRATION, speed=1.0, world=world)
+    ex.connect()
+    try:
+        ex.arm()
+        with pytest.raises(SafetyRefusal, match="fails in simulation: grasp failed"):
+            ex.run(SCENE, PICK_PLACE[:1], miss)
+        assert ex.moves == []
+        ex.allow_sim_failure = True
+        ex.arm()
+        result = ex.run(SCENE, PICK_PLACE[:1], miss)
+        assert len(ex.moves) == len(ex.prepare(SCENE, PICK_PLACE[:1], miss).scripts[0].moves())  # sent as simulated
+        # franky-sim's gripper has nothing to catch and closes to the width asked for, so it reports a grasp
+        assert [g.action for g in ex.grips] == ["open", "grasp"] and result.reports[0].status == "succeeded"
+    finally:
+        ex.disconnect()
+
+
+def test_it_needs_an_address_a_connection_and_arming(sim, world, plan):
+    with pytest.raises(ExecutionError, match="address"):
+        FrankaExecutor("", CALIBRATION)
+    with pytest.raises(ExecutionError, match="speed"):
+        FrankaExecutor(sim.host, CALIBRATION, speed=1.5)
+    ex = FrankaExecutor(sim.host, CALIBRATION, world=world)
+    with pytest.raises(ExecutionError, match="not connected"):
+        ex.run(SCENE, PICK_PLACE, plan)
+    with pytest.raises(ExecutionError, match="not connected"):
+        ex.arm()
+    ex.connect()
+    try:
+        with pytest.raises(ExecutionError, match="not armed"):
+            ex.run(SCENE, PICK_PLACE, plan)
+        ex.arm()
+        ex.disarm()
+        with pytest.raises(ExecutionError, match="not armed"):
+            ex.run(SCENE, PICK_PLACE, plan)
+    finally:
+        ex.disconnect()
+
+
+def test_nobody_at_the_address_is_a_clear_error():
+    ex = FrankaExecutor("127.3.2.1")  # no server there
+    t0 = time.monotonic()
+    with pytest.raises(ConnectionLost, match="127.3.2.1"):
+        ex.connect()
+    assert time.monotonic() - t0 < 5.0 and not ex.connected
