@@ -140,6 +140,7 @@ def test_stop_halts_the_arm_mid_motion(sim, world, plan):
         assert ex.tool_pose().distance(here)[0] < 1e-3  # it holds still
         # left safe: no errors, disarmed, and it can be armed and moved again
         assert not ex.armed
+        ex.speed = 1.0
         ex.arm()
         again = ex.run(SCENE, PICK_PLACE[:1], plan[:1])
         assert again.success, again.first_failure
@@ -211,7 +212,7 @@ def test_a_waypoint_outside_the_workspace_is_refused_before_any_motion(sim, worl
 
 
 def test_a_plan_that_fails_in_simulation_is_refused_unless_overridden(sim, world):
-    miss = np.array([[1.0, 1.0, 0.0, 0.0]])  # grasp 20 cm beside the box: the fingers close on nothing
+    miss = np.array([[1.0, 1.0, 0.0, -0.5]])  # grasp 20 cm beside the box (yaw 0): the fingers close on nothing
     ex = FrankaExecutor(sim.host, CALIBRATION, speed=1.0, world=world)
     ex.connect()
     try:
