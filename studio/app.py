@@ -1,0 +1,583 @@
+"""GSC Studio: the browser planning studio on viser (`gsc-studio`).
+
+`Studio` owns the one shared state (every browser sees it), the PyBullet world the scene lives
+in, the views and the panels. Its methods are what the panels' callbacks call: each takes the
+lock, calls plain functions of `studio.state` / `studio.placement` / `studio.sessions`, and
+redraws. Planning, simulation and robot runs are background jobs (`studio.worker.Jobs`), one at a
+time, so the UI stays responsive and a second Plan is refused with a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import viser
+
+from gsc.execution.base import StepReport
+from gsc.models.library import SkillLibrary
+from gsc.planning.planner import PlanningError
+from gsc.session import SessionError
+from gsc.world.layout import SamplingError
+from gsc.world.sim import DT, TableWorld
+from gsc.world.tasks import TASKS, sample_scene
+
+from studio import sessions as sessions_io
+from studio import state as S
+from studio.chain import ChainSpec, parse_ranks
+from studio.chain_view import ChainView
+from studio.executor_panel import ExecutorPanel, RobotFactory, franka_backend
+from studio.export import animation_html, set_camera
+from studio.params_panel import ConstraintsPanel, ParamsPanel
+from studio.placement import PlacementError, place, settled, yaw_of_gizmo
+from studio.plan_panel import PlanBar
+from studio.player import FrameCache, PlayerPanel
+from studio.quiet import Quiet
+from studio.scene_view import SceneView
+from studio.sessions_panel import NONE, SessionsPanel
+from studio.task_panel import TaskPanel
+from studio.worker import Busy, Job, Jobs, run_plan
+
+DEFAULT_TASK = "hook_reach/1"
+SIM_DRAW_HZ = 30.0
+
+ExecutorFactory = Callable[[Callable[[TableWorld], None]], object]  # on_frame -> an Executor
+
+
+class Studio:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        library: SkillLibrary,
+        *,
+        task: str = DEFAULT_TASK,
+        seed: int = 0,
+        sessions_root: str | Path = "sessions",
+        executor_factory: ExecutorFactory | None = None,
+        robot_factory: RobotFactory = franka_backend,
+    ):
+        self.server, self.library = server, library
+        self.sessions_root = Path(sessions_root)
+        self.lock = threading.RLock()
+        self.quiet = Quiet()
+        self.jobs = Jobs()
+        self.log: list[tuple[str, str, bool]] = []  # every notification: (title, body, is_error)
+        self.status = "Ready."
+        self.world = TableWorld()
+        self._sim_world: TableWorld | None = None
+        self.executor_factory = executor_factory or self._sim_executor
+        self.robot_factory = robot_factory
+        self.robot, self.robot_address, self.robot_armed = None, "", False
+        self._pending_send = False
+        self.reports: list[StepReport] = []
+        self.sim_speed = 1.0  # x real time; 0: as fast as the simulation runs
+        self.frames = FrameCache()
+        self.last_release_s: float | None = None
+        self.state = S.new_state(task, seed, settled(self.world, sample_scene(task, seed)))
+
+        set_camera(server)
+        server.gui.configure_theme(control_width="large", show_share_button=False)
+        self.view = SceneView(server, on_release=self.release)
+        self.chain_view = ChainView(server.scene)
+        gui = server.gui
+        gui.add_markdown("**GSC Studio**: generative skill chaining")
+        self.plan_bar = PlanBar(self)
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Task"):
+            self.task_panel = TaskPanel(self)
+        with tabs.add_tab("Parameters"):
+            self.params_panel = ParamsPanel(self)
+            with gui.add_folder("Constraints"):
+                self.constraints_panel = ConstraintsPanel(self)
+        with tabs.add_tab("Player"):
+            self.player = PlayerPanel(self)
+        with tabs.add_tab("Run"):
+            self.executor_panel = ExecutorPanel(self)
+        with tabs.add_tab("Sessions"):
+            self.sessions_panel = SessionsPanel(self)
+        self.refresh()
+
+    # --- notifications and redraw ---------------------------------------------------------------
+
+    def notify(self, client, title: str, body: str, error: bool = False) -> None:
+        """Tell the browser that asked (a browser that has gone away simply misses it)."""
+        self.log.append((title, body, error))
+        if client is None:
+            return
+        try:
+            client.add_notification(title, body, color="red" if error else "green", auto_close_seconds=None if error else 6.0)
+        except Exception:
+            pass
+
+    def refresh(self) -> None:
+        """Write the whole state into the panels and the scene."""
+        with self.lock, self.quiet:
+            self.view.draw(self.state.scene)
+            for panel in (self.plan_bar, self.task_panel, self.params_panel, self.constraints_panel, self.player,
+                          self.executor_panel, self.sessions_panel):
+                panel.refresh()
+            self._draw_chain()
+
+    def _busy(self, client, what: str) -> bool:
+        busy = self.jobs.busy
+        if busy:
+            self.notify(client, f"Cannot {what} now", f"{busy} is running: wait for it to finish or stop it.", error=True)
+            self.refresh()  # puts back what the browser changed
+        return bool(busy)
+
+    def _problem_changed(self) -> None:
+        """The scene or skeleton changed: an earlier plan no longer applies."""
+        st = self.state
+        st.plan, st.trace, st.step, st.rank = None, None, 0, 0
+        self.reports = []
+        S.recheck_constraints(st)
+        self.refresh()
+
+    # --- task, skeleton, scene ------------------------------------------------------------------
+
+    def select_task(self, task: str, seed: int, client=None) -> None:
+        with self.lock:
+            if self._busy(client, "change the task"):
+                return
+            try:
+                scene = settled(self.world, sample_scene(task, int(seed)))
+            except (KeyError, SamplingError) as e:
+                self.notify(client, "No scene", str(e), error=True)
+                self.world.reset(self.state.scene)
+                return self.refresh()
+            S.select_task(self.state, task, int(seed), scene)
+            self._problem_changed()
+
+    def edit_skeleton(self, edit: Callable[[S.StudioState], None], client=None) -> None:
+        with self.lock:
+            if self._busy(client, "edit the skeleton"):
+                return
+            try:
+                edit(self.state)
+            except (KeyError, IndexError) as e:
+                self.notify(client, "Skeleton", str(e).strip("'\""), error=True)
+            self._problem_changed()
+
+    def set_draggable(self, on: bool) -> None:
+        with self.lock:
+            self.view.set_draggable(on, self.state.scene)
+
+    def release(self, name: str, position, wxyz, client=None) -> None:
+        """A drag ended: check and settle the new placement, or put the object back."""
+        t0 = time.perf_counter()
+        with self.lock:
+            if self._busy(client, "move objects"):
+                return
+            x, y = float(position[0]), float(position[1])
+            try:
+                scene = place(self.world, self.state.scene, name, x, y, yaw_of_gizmo(wxyz))
+            except PlacementError as e:
+                self.view.draw(self.state.scene)
+                self.notify(client, "Placement refused", str(e), error=True)
+                return
+            S.set_scene(self.state, scene)
+            self._problem_changed()
+            self.server.flush()
+        self.last_release_s = time.perf_counter() - t0
+
+    # --- parameters and constraints -------------------------------------------------------------
+
+    def update_settings(self, **changes) -> None:
+        with self.lock:
+            st = self.state.settings
+            if changes.get("per_link") and not st.per_link:
+                st.gammas = [st.gamma] * len(self.state.skeleton)
+            for key, value in changes.items():
+                setattr(st, key, value)
+            self.params_panel.refresh()
+
+    def set_link_gamma(self, k: int, gamma: float) -> None:
+        with self.lock:
+            self.state.settings.gammas[k] = gamma
+
+    def set_sampler(self, sampler: str) -> None:
+        with self.lock, self.quiet:
+            S.set_sampler(self.state, sampler)
+            self.params_panel.refresh()
+
+    def edit_constraints(self, edit: Callable[[S.StudioState], None], client=None) -> None:
+        with self.lock:
+            try:
+                edit(self.state)
+            except (KeyError, IndexError, ValueError) as e:
+                self.notify(client, "Constraint", str(e), error=True)
+            with self.quiet:
+                self.constraints_panel.refresh()
+
+    # --- planning -------------------------------------------------------------------------------
+
+    def plan(self, client=None) -> Job | None:
+        with self.lock:
+            ok, message, _ = S.skeleton_status(self.state)
+            if not ok:
+                self.notify(client, "Cannot plan", message, error=True)
+                return None
+            try:
+                params = S.plan_params(self.state)
+            except PlanningError as e:
+                self.notify(client, "Cannot plan", str(e), error=True)
+                return None
+            scene, skeleton, seed = self.state.scene, tuple(self.state.skeleton), self.state.settings.seed
+            trace = S.Trace(ChainSpec.of(scene, skeleton), [])
+            try:
+                job = self.jobs.start("planning", lambda j: self._plan_work(j, trace, scene, skeleton, params, seed),
+                                      self._plan_done, client)
+            except Busy as e:
+                self.notify(client, "Plan refused", str(e), error=True)
+                return None
+            self.state.plan, self.state.trace, self.state.step = None, trace, 0  # the job's steps wait for this lock
+            self.status = f"Planning {len(skeleton)} steps, {params.candidates} candidates, {params.num_steps} {params.sampler} steps..."
+            self.plan_bar.set_progress(0.0)
+            self.refresh()
+            return job
+
+    def _plan_work(self, job: Job, trace: S.Trace, scene, skeleton, params, seed):
+        def on_step(i: int, steps: int, frame) -> None:
+            with self.lock:
+                if self.state.trace is not trace:
+                    return
+                trace.frames.append(frame)
+                self.plan_bar.set_progress((i + 1) / steps)
+                if self.player.follow.value and self.player.live_due():
+                    self.show_step(len(trace.frames) - 1)
+
+        return run_plan(scene, skeleton, params, seed, self.library, on_step, job)
+
+    def _plan_done(self, job: Job) -> None:
+        with self.lock:
+            if job.error is not None or job.cancelled:
+                if self.state.trace is not None:
+                    self.state.trace.live = False
+                if job.cancelled:
+                    self.status = "Planning cancelled."
+                    self.notify(job.client, "Planning cancelled", "The partial trace stays in the player.")
+                else:
+                    self.status = f"Planning failed: {job.error}"
+                    self.notify(job.client, "Planning failed", str(job.error), error=True)
+            else:
+                plan = job.result
+                S.finish_plan(self.state, plan)
+                self.plan_bar.set_progress(1.0)
+                self.status = f"Plan ready: best Q = {plan.score:.3f} of {len(plan.ranking)} candidates ({plan.seconds:.1f} s)."
+                self.notify(job.client, "Plan ready", self.status)
+            self.refresh()
+
+    def cancel(self) -> None:
+        if self.jobs.busy == "planning":
+            self.jobs.cancel()
+
+    # --- the player -----------------------------------------------------------------------------
+
+    def show_step(self, step: int) -> None:
+        with self.lock:
+            trace = self.state.trace
+            if trace is None or not trace.frames:
+                return
+            self.state.step = min(max(int(step), 0), len(trace.frames) - 1)
+            self._draw_chain()
+            with self.quiet:
+                self.player.refresh()
+
+    def _draw_chain(self) -> None:
+        trace = self.state.trace
+        if trace is None or not trace.frames:
+            self.chain_view.clear()
+            return
+        shown = tuple(S.shown_candidates(self.state))
+        frame = self.frames.get(trace, self.state.step, shown)
+        with self.server.atomic():
+            self.chain_view.draw(frame, trace.spec.scene, (id(trace), shown))
+
+    def set_shown(self, text: str, client=None) -> None:
+        with self.lock:
+            trace = self.state.trace
+            try:
+                if trace is not None and trace.frames:
+                    parse_ranks(text, trace.frames[0].shape[0])
+            except ValueError as e:
+                self.notify(client, "Candidates shown", str(e), error=True)
+                return
+            self.state.shown = text
+            self._draw_chain()
+
+    def choose(self, rank: int) -> None:
+        with self.lock:
+            if self.state.plan is not None and 0 <= rank < len(self.state.plan.ranking):
+                self.state.rank = rank
+
+    # --- simulation and robot -------------------------------------------------------------------
+
+    def _sim_executor(self, on_frame):
+        from gsc.execution.sim import SimExecutor
+
+        if self._sim_world is None:
+            self._sim_world = TableWorld()
+        return SimExecutor(world=self._sim_world, on_frame=on_frame, frame_every=8)
+
+    def simulate(self, client=None) -> Job | None:
+        with self.lock:
+            try:
+                plan = S.chosen(self.state)
+            except PlanningError as e:
+                self.notify(client, "Cannot simulate", str(e), error=True)
+                return None
+            try:
+                job = self.jobs.start("simulation", lambda j: self._run(j, self.executor_factory(self._animator(plan.scene)), plan),
+                                      lambda j: self._run_done(j, plan), client)
+            except Busy as e:
+                self.notify(client, "Simulation refused", str(e), error=True)
+                return None
+            self.reports = []
+            self.view.draw(plan.scene)
+            self.status = "Simulating the chosen plan..."
+            self.refresh_run()
+            return job
+
+    def _run(self, job: Job, executor, plan):
+        return executor.run(plan.scene, plan.skeleton, plan.actions, progress=self._on_report, stop=job.cancel)
+
+    def _animator(self, scene) -> Callable[[TableWorld], None]:
+        """on_frame for the simulation: the robot and objects drawn from the world, paced to real time x speed."""
+        names = scene.names
+        clock = {"t0": None, "steps0": 0, "drawn": 0.0}
+
+        def on_frame(world: TableWorld) -> None:
+            now = time.perf_counter()
+            if clock["t0"] is None:
+                clock["t0"], clock["steps0"] = now, world.steps
+            if self.sim_speed > 0:
+                ahead = (world.steps - clock["steps0"]) * DT / self.sim_speed - (now - clock["t0"])
+                if ahead > 0:
+                    time.sleep(min(ahead, 0.5))
+            if now - clock["drawn"] < 1.0 / SIM_DRAW_HZ:
+                return
+            clock["drawn"] = now
+            with self.lock, self.server.atomic():
+                self.view.set_robot(world.robot.joints(), world.robot.width())
+                for name in names:
+                    self.view.set_pose(name, world.pose(name))
+
+        return on_frame
+
+    def _on_report(self, report: StepReport) -> None:
+        with self.lock:
+            self.reports = [r for r in self.reports if r.index != report.index] + [report]
+            self.refresh_run()
+
+    def refresh_run(self) -> None:
+        with self.lock, self.quiet:
+            self.executor_panel.refresh()
+            self.plan_bar.refresh()
+
+    def _run_done(self, job: Job, plan) -> None:
+        with self.lock:
+            what = "Simulation" if job.name == "simulation" else "Robot run"
+            result = job.result
+            if job.error is not None:
+                self.status = f"{what} failed: {job.error}"
+                self.notify(job.client, f"{what} failed", str(job.error), error=True)
+            elif result is not None:
+                if result.scene is not None and job.name == "simulation":
+                    self.state.start_scene = plan.scene
+                    self.state.scene = result.scene
+                    self.world.reset(result.scene)
+                bad = result.first_failure
+                done = "stopped" if result.stopped else ("succeeded" if result.success else f"failed at step {bad.index + 1}: {bad.reason}")
+                self.status = f"{what} {done}."
+                self.notify(job.client, f"{what} {'done' if result.success else 'ended'}", self.status, error=not result.success)
+            self.refresh()
+
+    def stop_run(self) -> None:
+        if self.jobs.busy in ("simulation", "robot run"):
+            self.jobs.cancel()
+        if self.robot is not None and self.jobs.busy == "robot run":
+            try:
+                self.robot.stop()
+            except Exception as e:
+                self.notify(None, "Robot stop", str(e), error=True)
+
+    def back_to_start(self, client=None) -> None:
+        with self.lock:
+            if self._busy(client, "reset the scene") or self.state.start_scene is None:
+                return
+            self.state.scene, self.state.start_scene = self.state.start_scene, None
+            self.world.reset(self.state.scene)
+            self.reports = []
+            self.refresh()
+
+    def connect_robot(self, address: str, client=None) -> None:
+        with self.lock:
+            if self._busy(client, "connect to the robot"):
+                return
+            address = address.strip()
+            if not address:
+                self.notify(client, "No robot address", "Type the robot's address first.", error=True)
+                return
+            try:
+                backend = self.robot_factory(address)
+                backend.connect()
+            except Exception as e:
+                self.robot = None
+                self.notify(client, "Robot not connected", str(e), error=True)
+                return self.refresh_run()
+            self.robot, self.robot_address, self.robot_armed = backend, address, False
+            self.notify(client, "Robot connected", f"{address}: arm it to enable Send to robot.")
+            self.refresh_run()
+
+    def arm_robot(self, on: bool, client=None) -> None:
+        with self.lock:
+            if self.robot is None:
+                self.robot_armed = False
+                return self.refresh_run()
+            try:
+                self.robot.arm() if on else self.robot.disarm()
+                self.robot_armed = on
+            except Exception as e:
+                self.robot_armed = False
+                self.notify(client, "Robot", str(e), error=True)
+            self.refresh_run()
+
+    def request_send(self, client=None) -> None:
+        """Send to robot: checked here, then confirmed in a dialog (`confirm_send`)."""
+        with self.lock:
+            why = None
+            if self.state.plan is None:
+                why = "there is no plan yet: press Plan first"
+            elif self.robot is None:
+                why = "no robot is connected"
+            elif not self.robot_armed:
+                why = "the robot is not armed"
+            elif self.jobs.busy:
+                why = f"{self.jobs.busy} is running"
+            if why:
+                self.notify(client, "Cannot send to the robot", why, error=True)
+                return
+            self._pending_send = True
+            self.executor_panel.confirm(client, self.confirm_send)
+
+    def confirm_send(self, client=None) -> Job | None:
+        with self.lock:
+            if not self._pending_send or self.robot is None or not self.robot_armed:
+                return None
+            self._pending_send = False
+            plan = S.chosen(self.state)
+            robot = self.robot
+            try:
+                job = self.jobs.start("robot run", lambda j: self._run(j, robot, plan), lambda j: self._run_done(j, plan), client)
+            except Busy as e:
+                self.notify(client, "Send refused", str(e), error=True)
+                return None
+            self.reports = []
+            self.status = f"Running the plan on the robot at {self.robot_address}..."
+            self.refresh_run()
+            return job
+
+    # --- sessions -------------------------------------------------------------------------------
+
+    def save_session(self, name: str, client=None) -> Path | None:
+        with self.lock:
+            try:
+                path = sessions_io.save(self.state, name, self.sessions_root)
+            except SessionError as e:
+                self.notify(client, "Session not saved", str(e), error=True)
+                return None
+            self.notify(client, "Session saved", str(path))
+            self.sessions_panel.refresh_list()
+            return path
+
+    def load_session(self, name: str, client=None) -> bool:
+        with self.lock:
+            if self._busy(client, "load a session"):
+                return False
+            if not name or name == NONE:
+                self.notify(client, "No session", "Pick a saved session first.", error=True)
+                return False
+            try:
+                loaded = sessions_io.read(self.sessions_root / name)
+            except SessionError as e:
+                self.notify(client, "Session not loaded", str(e), error=True)
+                return False
+            self.world.reset(loaded.session.scene)
+            sessions_io.apply(self.state, loaded)
+            self.reports = []
+            self.frames.clear()
+            self.status = f"Loaded session {name}."
+            self.refresh()
+            self.notify(client, "Session loaded", name)
+            return True
+
+    def export_animation(self, name: str, client=None) -> Path | None:
+        with self.lock:
+            trace, shown = self.state.trace, S.shown_candidates(self.state)
+        if trace is None or not trace.frames:
+            self.notify(client, "Nothing to export", "Plan first: the animation is the denoising trace.", error=True)
+            return None
+        html = animation_html(trace, shown)
+        folder = self.sessions_root / (name or sessions_io.default_name(self.state))
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / "denoising.html"
+        path.write_text(html)
+        self.notify(client, "Animation exported", str(path))
+        if client is not None:
+            try:
+                client.send_file_download("denoising.html", html.encode())
+            except Exception:
+                pass
+        return path
+
+    # --- shutdown -------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        self.player.pause()
+        self.jobs.cancel()
+        self.jobs.wait(10.0)
+        self.world.close()
+        if self._sim_world is not None:
+            self._sim_world.close()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser("gsc-studio", description="GSC Studio: plan, watch the denoising, simulate, in the browser")
+    parser.add_argument("--host", default="127.0.0.1", help="interface to listen on (default: loopback only)")
+    parser.add_argument("--port", type=int, default=8080)
+    parser.add_argument("--models", default=None, help="skill model folder (default: the shipped assets/models)")
+    parser.add_argument("--sessions", default="sessions", help="where sessions are saved and listed")
+    parser.add_argument("--task", default=DEFAULT_TASK, choices=list(TASKS))
+    parser.add_argument("--seed", type=int, default=0, help="the opening scene's sampling seed")
+    parser.add_argument("--untrained", action="store_true", help="small untrained networks instead of the models (a demo of the UI)")
+    args = parser.parse_args(argv)
+    if args.untrained:
+        from studio.untrained import untrained_library
+
+        library = untrained_library()
+    else:
+        try:
+            library = SkillLibrary.load(args.models)
+        except (OSError, ValueError) as e:
+            print(f"gsc-studio: cannot load the skill models: {e}\n(train them, point --models at them, or try --untrained)",
+                  file=sys.stderr)
+            return 2
+    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    studio = Studio(server, library, task=args.task, seed=args.seed, sessions_root=args.sessions)
+    print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {args.task}, seed {args.seed}; Ctrl-C to stop)", flush=True)
+    try:
+        server.sleep_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        studio.close()
+        server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,24 @@
+"""A skill library of small untrained networks: every code path of the studio without checkpoints.
+
+The tests, the benchmark and a studio started with `--untrained` use it; its plans are noise, but
+they have the shapes, the trace and the scores of real ones.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from gsc.diffusion.schedule import CosineSchedule
+from gsc.models.classifier import ClassifierConfig, SuccessClassifier
+from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.library import SkillLibrary
+from gsc.models.skill import SkillModel
+from gsc.world.primitives import PRIMITIVES
+
+
+def untrained_library(seed: int = 0) -> SkillLibrary:
+    torch.manual_seed(seed)
+    cfg = ScoreNetConfig(depth=1, hidden=32, heads=2)
+    models = {s: SkillModel(s, ScoreNet(cfg).eval(), CosineSchedule(), PRIMITIVES[s].moves) for s in PRIMITIVES}
+    classifiers = {s: SuccessClassifier(ClassifierConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
+    return SkillLibrary(models, classifiers, root=None)

@@ -1,0 +1,404 @@
+"""The studio driven through its GUI handles, without a browser: a real viser server on a free port,
+handle values set from Python (which runs their callbacks), untrained networks."""
+
+import json
+import threading
+
+import numpy as np
+import pytest
+import viser
+
+from gsc.execution.base import ExecutionResult, StepReport
+from gsc.world import predicates as P
+from gsc.world.tasks import TASKS
+from studio import state as S
+from studio.app import Studio, main
+from studio.untrained import untrained_library
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory):
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"))
+    s.sim_speed = 0.0
+    yield s
+    s.close()
+    server.stop()
+
+
+def fresh(s: Studio, task="hook_reach/1", seed=0, candidates=4, steps=6) -> Studio:
+    assert s.jobs.wait(30)
+    s.select_task(task, seed)
+    s.state.constraints.clear()
+    s.state.shown = "1-4"
+    s.state.settings = S.Settings(candidates=candidates, steps=steps)
+    S.skeleton_changed(s.state)
+    s.executor_factory = s._sim_executor
+    s.log.clear()
+    s.refresh()
+    return s
+
+
+def click(button) -> None:
+    button.value = True
+
+
+def plan_now(s: Studio):
+    click(s.plan_bar.plan)
+    assert s.jobs.wait(60)
+    assert s.state.plan is not None, s.log
+    return s.state.plan
+
+
+def release(s: Studio, name: str, x: float, y: float, wxyz=(1.0, 0.0, 0.0, 0.0)) -> None:
+    """What a browser's drag does: the gizmo moved, then its callbacks with phase 'end'."""
+    gizmo = s.view.handle(name)
+    gizmo.position, gizmo.wxyz = (x, y, float(gizmo.position[2])), wxyz
+    event = viser.TransformControlsEvent(client=None, client_id=None, target=gizmo, phase="end")
+    for callback in list(gizmo._impl_aux.update_cb):
+        callback(event)
+
+
+def errors(s: Studio) -> list[str]:
+    return [f"{t}: {b}" for t, b, e in s.log if e]
+
+
+def test_opens_on_hook_reach_with_the_world_in_view(studio):
+    s = studio
+    assert s.state.task == "hook_reach/1" and s.task_panel.task.value == "hook_reach/1"
+    world = s.world.read()
+    for o in s.state.scene.objects:
+        assert s.view.poses[o.name].distance(world.get(o.name).pose)[0] < 1e-6  # the view shows the settled world
+        gizmo = s.view.handle(o.name)
+        assert np.allclose(gizmo.position, o.pose.position, atol=1e-6)
+    assert np.allclose(s.view._robot_cfg[:7], world.joints, atol=1e-6)
+    assert len(s.task_panel.step_handles) == 4 and s.task_panel.status.content.startswith("✓")
+
+
+def test_task_dropdown_and_resample(studio):
+    s = fresh(studio)
+    s.task_panel.task.value = "constrained_packing/2"
+    assert s.state.task == "constrained_packing/2" and set(s.state.scene.names) == {"rack", "red_box", "yellow_box", "cyan_box"}
+    assert set(s.view.poses) == set(s.state.scene.names) and len(s.task_panel.step_handles) == 6
+    before = s.state.scene
+    s.task_panel.seed.value = 5
+    click(s.task_panel.resample)
+    assert s.state.seed == 5 and s.state.scene != before
+    assert s.sessions_panel.name.value == "constrained_packing-2_seed5"
+
+
+def test_skeleton_editor(studio):
+    s = fresh(studio)
+    panel = s.task_panel
+    panel.step_handles[0]["actions"].value = "Down"  # pull before the hook is picked
+    assert [st.primitive for st in s.state.skeleton] == ["pull", "pick", "place", "pick"]
+    assert panel.status.content.startswith("✗ step 1: pull(yellow_box, hook)")
+    panel.step_handles[1]["actions"].value = "Up"
+    assert panel.status.content.startswith("✓")
+    click(panel.add)
+    assert len(panel.step_handles) == 5 and "hand already holds" in panel.status.content
+    new = panel.step_handles[4]
+    new["primitive"].value = "place"
+    assert s.state.skeleton[4].primitive == "place" and len(panel.step_handles[4]["args"]) == 2
+    panel.step_handles[4]["args"][0].value = "yellow_box"
+    assert s.state.skeleton[4].args == ("yellow_box", "table") and panel.status.content.startswith("✓")
+    panel.step_handles[4]["actions"].value = "Remove"
+    assert len(s.state.skeleton) == 4 and s.state.custom
+    click(panel.reset)
+    assert not s.state.custom and s.state.skeleton == list(TASKS["hook_reach/1"].steps)
+
+
+def test_drag_release_moves_settles_or_reverts(studio):
+    s = fresh(studio, "hook_reach/2")
+    box = s.state.scene.get("blue_box")
+    target = (0.45, 0.35) if all(np.hypot(0.45 - o.pose.position[0], 0.35 - o.pose.position[1]) > 0.15
+                                 for o in s.state.scene.objects if o.name != "blue_box") else (0.55, -0.35)
+    release(s, "blue_box", *target, wxyz=(np.cos(0.2), 0.0, 0.0, np.sin(0.2)))
+    moved = s.state.scene.get("blue_box").pose
+    assert np.hypot(moved.position[0] - target[0], moved.position[1] - target[1]) < 0.01 and abs(moved.yaw - 0.4) < 0.02
+    assert s.world.read().get("blue_box").pose.distance(moved)[0] < 1e-6 and s.view.poses["blue_box"] == moved
+    assert s.last_release_s is not None and not errors(s)
+    rack = s.state.scene.get("rack").pose.position
+    release(s, "blue_box", rack[0], rack[1])  # onto the rack's top
+    assert P.on(s.state.scene, "blue_box", "rack")
+    settled = s.state.scene
+    release(s, "blue_box", 1.5, 0.0)  # off the table
+    assert s.state.scene == settled and "hang off the table" in errors(s)[-1]
+    assert np.allclose(s.view.handle("blue_box").position, settled.get("blue_box").pose.position, atol=1e-6)  # put back
+    assert s.world.read().get("blue_box").pose.distance(settled.get("blue_box").pose)[0] < 1e-4
+    release(s, "blue_box", 0.0, 0.05)
+    assert "robot's base" in errors(s)[-1]
+    assert box.name == "blue_box"
+
+
+def test_parameters_panel_builds_the_plan_parameters(studio):
+    s = fresh(studio)
+    p = s.params_panel
+    p.gamma.value = 0.3
+    p.per_link.value = True
+    assert len(p.link_sliders) == 3 and all(sl.value == 0.3 for sl in p.link_sliders)
+    p.link_sliders[1].value = 0.9
+    p.alpha.value = 4.0
+    p.candidates.value = 7
+    p.seed.value = 11
+    p.sampler.value = "ancestral"
+    assert p.steps.value == 128  # the sampler's default step count
+    p.steps.value = 9
+    params = S.plan_params(s.state)
+    assert params.gammas == (0.3, 0.9, 0.3, 0.3) and params.gamma == 0.3 and params.alpha == 4.0
+    assert params.sampler == "ancestral" and params.num_steps == 9 and params.candidates == 7 and s.state.settings.seed == 11
+
+
+def test_constraints_panel_edits_checks_and_draws(studio):
+    s = fresh(studio)
+    c = s.constraints_panel
+    c.kind.value = "inside_region"
+    click(c.add)
+    assert len(c.entries) == 1 and c.entries[0]["status"].content == "✓ ok"
+    assert "/constraints/c0/region" in c.regions
+    c.entries[0]["fields"]["high"].value = "0.3, 0.1"
+    assert c.entries[0]["status"].content.startswith("✗") and "'high'" in c.entries[0]["status"].content
+    assert "/constraints/c0/region" not in c.regions  # an invalid constraint is not drawn
+    click(s.plan_bar.plan)
+    assert s.jobs.wait(10) and "constraint 1" in errors(s)[-1] and s.state.plan is None
+    c.entries[0]["fields"]["high"].value = "0.7, 0.3"
+    c.kind.value = "keep_away"
+    click(c.add)
+    assert len(c.entries) == 2 and "/constraints/c1/away" in c.regions
+    click(c.entries[0]["remove"])
+    assert [e.spec["kind"] for e in s.state.constraints] == ["keep_away"]
+    plan = plan_now(s)  # guidance through the untrained networks
+    assert plan.params.constraints[0]["kind"] == "keep_away"
+
+
+def test_plan_progress_player_and_candidates(studio):
+    s = fresh(studio, candidates=6, steps=8)
+    plan = plan_now(s)
+    trace = s.state.trace
+    assert len(trace.frames) == 9 and not trace.live and s.plan_bar.progress.value == 100.0
+    assert s.plan_bar.cancel.disabled and s.log[-1][0] == "Plan ready"
+    assert s.player.timeline.max == 8 and s.player.timeline.value == 8
+    table = s.player.table.content
+    assert table.count("\n| ") == 6 and f"#{plan.ranking[0]}" in table.splitlines()[2]
+    ghosts = s.chain_view._nodes["ghosts/hook"]
+    clean = np.array(ghosts.batched_positions)
+    s.player.timeline.value = 2  # scrub back towards the noise
+    assert s.state.step == 2 and not np.allclose(np.array(ghosts.batched_positions), clean)
+    assert "Step **3** of 9" in s.player.where.content
+    s.player.shown.value = "1-2"
+    assert len(s.chain_view._nodes["ghosts/hook"].batched_positions) == 2 * 4  # 2 candidates x 4 nodes (the hook moves from the first step on)
+    s.player.shown.value = "1-99"
+    assert "only 6 candidates" in errors(s)[-1] and s.state.shown == "1-2"
+    s.player.choice.value = "rank 3"
+    assert s.state.rank == 2 and np.array_equal(S.chosen(s.state).actions, plan.candidate_actions[plan.ranking[2]])
+    s.player.start()
+    try:
+        seen = set()
+        for _ in range(40):
+            seen.add(s.state.step)
+            threading.Event().wait(0.05)
+    finally:
+        s.player.pause()
+    assert len(seen) > 2  # the player steps through the timeline
+
+
+def test_a_second_plan_is_refused_cancel_and_live_streaming(studio):
+    s = fresh(studio, candidates=8, steps=900)
+    s.state.settings.sampler = "ancestral"
+    click(s.plan_bar.plan)
+    job = s.jobs.current
+    assert job is not None and s.jobs.busy == "planning"
+    for _ in range(200):
+        if len(s.state.trace.frames) >= 3:
+            break
+        threading.Event().wait(0.02)
+    assert 3 <= len(s.state.trace.frames) < 900 and s.state.trace.live  # frames stream in while sampling runs
+    assert 0 < s.plan_bar.progress.value < 100
+    click(s.plan_bar.plan)  # a second Plan while one runs
+    assert "Plan refused" in errors(s)[-1] and "planning is already running" in errors(s)[-1]
+    s.select_task("hook_reach/2", 0)  # editing the problem waits too
+    assert "Cannot change the task" in errors(s)[-1] and s.state.task == "hook_reach/1"
+    click(s.plan_bar.cancel)
+    assert s.jobs.wait(30) and job.cancelled
+    assert s.state.plan is None and not s.state.trace.live and s.status == "Planning cancelled."
+    plan_later = fresh(s)
+    assert plan_now(plan_later) is not None  # the studio plans again afterwards
+
+
+class FakeExecutor:
+    """The executor protocol, for the panel: reports every step, can be held until Stop."""
+
+    name = "fake"
+
+    def __init__(self, hold=False):
+        self.hold, self.calls = hold, []
+
+    def run(self, scene, skeleton, actions, progress=None, stop=None):
+        self.calls.append((scene, tuple(skeleton), np.array(actions)))
+        result = ExecutionResult(success=True, scene=scene)
+        for i, step in enumerate(skeleton):
+            progress(StepReport(i, step, "running", scene=scene))
+            if self.hold and stop.wait(10):
+                report = StepReport(i, step, "stopped", "stopped by the operator", scene)
+                result.reports.append(report), progress(report)
+                result.success, result.stopped = False, True
+                return result
+            report = StepReport(i, step, "succeeded", scene=scene)
+            result.reports.append(report), progress(report)
+        return result
+
+    def connect(self):
+        self.connected = True
+
+    def arm(self):
+        self.armed = True
+
+    def disarm(self):
+        self.armed = False
+
+    def stop(self):
+        self.stopped = True
+
+
+def test_executor_panel_against_the_protocol(studio):
+    s = fresh(studio)
+    click(s.executor_panel.simulate)
+    assert "press Plan first" in errors(s)[-1]
+    plan = plan_now(s)
+    fake = FakeExecutor()
+    s.executor_factory = lambda on_frame: fake
+    click(s.executor_panel.simulate)
+    assert s.jobs.wait(10)
+    scene, skeleton, actions = fake.calls[0]
+    assert scene == plan.scene and skeleton == plan.skeleton and np.array_equal(actions, plan.actions)
+    assert [r.status for r in s.reports] == ["succeeded"] * 4 and s.executor_panel.outcome.content.count("✓") == 4
+    assert s.status == "Simulation succeeded."
+    held = FakeExecutor(hold=True)
+    s.executor_factory = lambda on_frame: held
+    click(s.executor_panel.simulate)
+    assert not s.executor_panel.stop.disabled
+    click(s.executor_panel.stop)
+    assert s.jobs.wait(10) and s.status == "Simulation stopped." and s.reports[-1].status == "stopped"
+
+
+def test_simulate_runs_the_plan_in_pybullet_and_animates(studio):
+    s = fresh(studio)
+    plan = plan_now(s)
+    drawn = []
+    real = s._animator
+
+    def counting(scene):
+        animate = real(scene)
+
+        def on_frame(world):
+            drawn.append(world.steps)
+            animate(world)
+
+        return on_frame
+
+    s._animator = counting
+    try:
+        click(s.executor_panel.simulate)
+        assert s.jobs.wait(120)
+    finally:
+        s._animator = real
+    assert s.reports and s.reports[0].status in ("succeeded", "failed") and len(drawn) > 10
+    assert s.state.scene.joints != plan.scene.joints  # the arm moved, and the studio's world followed
+    assert np.allclose(s.world.read().joints, s.state.scene.joints, atol=1e-3)
+    assert np.allclose(s.view._robot_cfg[:7], s.state.scene.joints, atol=1e-6)
+    click(s.executor_panel.back)
+    assert s.state.scene == plan.scene and s.state.plan is plan
+
+
+def test_send_to_robot_needs_an_address_a_connection_arming_and_a_confirmation(studio):
+    s = fresh(studio)
+    robot = FakeExecutor()
+    s.robot_factory = lambda address: robot
+    plan_now(s)
+    click(s.executor_panel.send)
+    assert "no robot is connected" in errors(s)[-1]
+    click(s.executor_panel.connect)
+    assert "Type the robot's address" in errors(s)[-1] and s.robot is None
+    s.executor_panel.address.value = "10.0.0.2"
+    click(s.executor_panel.connect)
+    assert s.robot is robot and robot.connected and s.executor_panel.send.disabled
+    s.request_send(None)
+    assert "not armed" in errors(s)[-1] and not robot.calls
+    s.executor_panel.armed.value = True
+    assert robot.armed and not s.executor_panel.send.disabled
+    click(s.executor_panel.send)  # asks for a confirmation first: nothing runs
+    assert s.jobs.wait(1) and not robot.calls
+    s.confirm_send(None)
+    assert s.jobs.wait(10) and len(robot.calls) == 1 and s.status.startswith("Robot run succeeded")
+    s.executor_panel.armed.value = False
+    assert not robot.armed and s.executor_panel.send.disabled
+    s.robot, s.robot_armed = None, False
+
+
+def test_session_round_trip_through_the_panel(studio):
+    s = fresh(studio, "constrained_packing/2", candidates=5, steps=5)
+    s.state.constraints.append(S.ConstraintEntry({"kind": "spread_placements", "weight": 2.0}))
+    s.update_settings(gamma=0.25)
+    plan = plan_now(s)
+    s.player.choice.value = "rank 2"
+    s.sessions_panel.name.value = "packing"
+    click(s.sessions_panel.save)
+    folder = s.sessions_root / "packing"
+    assert (folder / "session.json").exists() and (folder / "trace.npz").exists()
+    assert "packing" in s.sessions_panel.sessions.options
+    chosen = plan.candidate(1)
+    fresh(s, "hook_reach/1")
+    s.sessions_panel.sessions.value = "packing"
+    click(s.sessions_panel.load)
+    st = s.state
+    assert st.task == "constrained_packing/2" and st.scene == plan.scene and tuple(st.skeleton) == plan.skeleton
+    assert st.settings.gamma == 0.25 and [c.spec for c in st.constraints] == [{"kind": "spread_placements", "weight": 2.0}]
+    assert np.array_equal(st.plan.actions, chosen.actions)  # the chosen candidate is the saved plan
+    assert np.array_equal(st.trace.frames[0], plan.trace[0]) and len(st.trace.frames) == len(plan.trace) + 1
+    assert s.player.timeline.max == len(plan.trace) and "/chain" in s.chain_view._root.name
+    assert s.world.read().get("red_box").pose.distance(plan.scene.get("red_box").pose)[0] < 1e-4
+
+
+def test_a_corrupt_session_is_refused_and_changes_nothing(studio):
+    s = fresh(studio, "hook_reach/1")
+    plan_now(s)
+    s.save_session("good")
+    folder = s.sessions_root / "good"
+    broken = s.sessions_root / "broken"
+    broken.mkdir(exist_ok=True)
+    (broken / "session.json").write_text("{not json")
+    fresh(s, "hook_reach/3")
+    plan = plan_now(s)
+    before = (s.state.scene, list(s.state.skeleton), s.state.plan, s.state.task)
+    s.sessions_panel.refresh_list()
+    s.sessions_panel.sessions.value = "broken"
+    click(s.sessions_panel.load)
+    assert "Session not loaded" in errors(s)[-1] and "not valid JSON" in errors(s)[-1]
+    assert (s.state.scene, list(s.state.skeleton), s.state.plan, s.state.task) == before
+    with np.load(folder / "trace.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["trace"] = arrays["trace"][:, :, :-4]  # a trace of the wrong width
+    np.savez(folder / "trace.npz", **arrays)
+    assert not s.load_session("good")
+    assert "trace has chains of width" in errors(s)[-1] and s.state.plan is plan
+    doc = json.loads((folder / "session.json").read_text())
+    doc["params"]["sampler"] = "magic"
+    (folder / "session.json").write_text(json.dumps(doc))
+    assert not s.load_session("good") and "params" in errors(s)[-1] and s.state.task == "hook_reach/3"
+
+
+def test_export_animation_is_one_html_page(studio):
+    s = fresh(studio)
+    click(s.sessions_panel.export)
+    assert "Plan first" in errors(s)[-1]
+    plan_now(s)
+    s.sessions_panel.name.value = "anim"
+    click(s.sessions_panel.export)
+    page = (s.sessions_root / "anim" / "denoising.html").read_text()
+    assert page.lstrip().lower().startswith("<!doctype html>") and "__VISER_EMBED_DATA__" in page and len(page) > 100_000
+
+
+def test_command_line_reports_missing_models(tmp_path, capsys):
+    assert main(["--models", str(tmp_path), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot load the skill models" in err and "no checkpoint config" in err

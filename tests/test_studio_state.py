@@ -1,0 +1,208 @@
+"""The studio's plain functions, without a server: skeleton editing, parameters, constraints,
+chain decoding for the player, placements through the world, meshes."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gsc.planning.planner import PlanningError
+from gsc.planning.problem import build
+from gsc.world import encoding as E
+from gsc.world.poses import to_matrix
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.tasks import TASKS, sample_scene
+from studio import geometry as G
+from studio import state as S
+from studio.chain import ChainSpec, chain_frame, object_poses, parse_ranks
+from studio.placement import PlacementError, place, settled
+
+
+@pytest.fixture
+def state():
+    return S.new_state("hook_reach/1", 0, sample_scene("hook_reach/1", 0))
+
+
+def test_skeleton_edits_are_validated_live(state):
+    ok, message, bad = S.skeleton_status(state)
+    assert ok and bad is None and "4 steps" in message
+    S.move_step(state, 0, 1)  # pull before the hook is in hand
+    ok, message, bad = S.skeleton_status(state)
+    assert not ok and bad == 0 and message.startswith("step 1: pull(yellow_box, hook)") and "hook in the hand" in message
+    assert state.custom
+    S.move_step(state, 1, -1)
+    assert S.skeleton_status(state)[0]
+    S.remove_step(state, 3)
+    S.add_step(state, "pick")
+    assert [s.primitive for s in state.skeleton] == ["pick", "pull", "place", "pick"]
+    S.set_step(state, 3, "place", ("hook", "table"))  # the hook was already put down
+    ok, message, bad = S.skeleton_status(state)
+    assert not ok and bad == 3 and "not in the hand" in message
+    S.reset_skeleton(state)
+    assert not state.custom and S.skeleton_status(state)[0]
+    S.remove_step(state, 0), S.remove_step(state, 0), S.remove_step(state, 0), S.remove_step(state, 0)
+    assert S.skeleton_status(state) == (False, "the skeleton is empty", None)
+
+
+def test_argument_dropdowns_offer_the_kinds_a_primitive_takes(state):
+    assert S.arg_options(state.scene, "pick") == [["hook", "yellow_box"]]
+    assert S.arg_options(state.scene, "place") == [["hook", "yellow_box"], ["table"]]
+    assert S.arg_options(state.scene, "pull") == [["yellow_box"], ["hook"]]
+    assert S.arg_options(state.scene, "push") == [["yellow_box"], ["hook"], []]  # no rack in this scene
+    step = S.make_step(state.scene, "place", ("yellow_box",))
+    assert step.args == ("yellow_box", "table")
+    assert S.make_step(state.scene, "pick", ("table",)).args == ("hook",)  # a table cannot be picked
+    with pytest.raises(KeyError, match="unknown primitive"):
+        S.make_step(state.scene, "throw")
+
+
+def test_gammas_follow_the_skeleton_and_build_plan_params(state):
+    assert state.settings.gammas == [0.5] * 4
+    state.settings.per_link, state.settings.gammas = True, [0.1, 0.2, 0.3, 0.4]
+    S.add_step(state)
+    assert state.settings.gammas == [0.1, 0.2, 0.3, 0.4, 0.5]
+    S.remove_step(state, 4)
+    params = S.plan_params(state)
+    assert params.gammas == (0.1, 0.2, 0.3, 0.4) and params.trace
+    S.set_sampler(state, "ancestral")
+    assert state.settings.steps == 128 and S.plan_params(state).num_steps == 128
+    state.settings.gamma = 1.5
+    with pytest.raises(PlanningError, match="gamma"):
+        S.plan_params(state)
+
+
+def test_constraints_are_checked_against_the_library_scene_and_chain(state):
+    entry = S.add_constraint(state, "inside_region")
+    assert entry.error is None and entry.spec["obj"] == "yellow_box"
+    S.set_constraint_field(state, 0, "low", "0.5, 0.1")
+    assert entry.spec["low"] == [0.5, 0.1] and entry.error is None
+    S.set_constraint_field(state, 0, "high", "0.4, 0.3")  # below low in x
+    assert "field 'high'" in entry.error and "above low" in entry.error
+    with pytest.raises(PlanningError, match="constraint 1: .*high"):
+        S.plan_params(state)
+    S.set_constraint_field(state, 0, "high", "0.7, 0.3")
+    S.set_constraint_field(state, 0, "node", "9")
+    assert "'node'" in entry.error and "4-step chain" in entry.error
+    S.set_constraint_field(state, 0, "node", "two")
+    assert "whole number" in entry.error
+    S.set_constraint_field(state, 0, "node", "-1")
+    S.set_constraint_field(state, 0, "obj", "lamp")
+    assert "no object named 'lamp'" in entry.error
+    S.set_constraint_field(state, 0, "obj", "hook")
+    assert entry.error is None
+    spread = S.add_constraint(state, "spread_placements")
+    assert "place steps" in spread.error  # hook_reach/1 has one place step: nothing to spread
+    S.remove_constraint(state, 1)
+    away = S.add_constraint(state, "keep_away")
+    assert away.spec["other"] == "hook" and away.error is None
+    S.set_constraint_field(state, 1, "low", "0.4, -0.1")  # a region as well as another object
+    assert "exactly one" in away.error
+    S.set_constraint_field(state, 1, "low", "")
+    assert "low" not in away.spec and away.error is None
+    pin = S.add_constraint(state, "pin")
+    assert pin.error is None and len(pin.spec["value"]) == 2
+    assert len(S.plan_params(state).constraints) == 3
+
+
+def test_field_text_round_trip():
+    for text, hint, value in (("0.4, -0.2", tuple[float, ...], [0.4, -0.2]), ("", float | None, None), ("3", int, 3),
+                              ("2, 4", tuple[int, ...] | None, [2, 4]), ("hook", str, "hook")):
+        assert S.parse_field_text(hint, text) == value
+        if value is not None:
+            assert S.parse_field_text(hint, S.field_text(tuple(value) if isinstance(value, list) else value)) == value
+    with pytest.raises(ValueError):
+        S.parse_field_text(float, "nan")
+
+
+def test_parse_ranks():
+    assert parse_ranks("1-4", 8) == [0, 1, 2, 3]
+    assert parse_ranks("2, 5-6, 2", 8) == [1, 4, 5]
+    for bad, message in (("0", "start at 1"), ("3-9", "only 8"), ("a", "not a rank"), ("", "at least one"), ("4-2", "upwards")):
+        with pytest.raises(ValueError, match=message):
+            parse_ranks(bad, 8)
+
+
+_states = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=E.ROWS * E.F, max_size=E.ROWS * E.F)
+
+
+@settings(max_examples=40, deadline=None)
+@given(_states, st.sampled_from(["hook_reach/3", "rearrangement_push/3"]))
+def test_vectorised_decoding_matches_the_encoding(values, task):
+    scene = sample_scene(task, 0)
+    state = np.array(values).reshape(E.ROWS, E.F)
+    spec = ChainSpec.of(scene, TASKS[task].skeleton)
+    position, wxyz = object_poses(state[None], spec.symmetry)
+    decoded = E.decode(state, scene)
+    for j, o in enumerate(decoded.objects):
+        assert np.allclose(position[0, j], o.pose.position, atol=1e-9)
+        assert np.allclose(to_matrix(wxyz[0, j]), to_matrix(o.pose.orientation), atol=1e-9)
+
+
+def test_chain_frame_draws_moved_objects_and_every_action():
+    task = TASKS["rearrangement_push/1"]  # place, pick, push: every marker kind
+    scene = sample_scene(task, 0)
+    spec = ChainSpec.of(scene, task.skeleton)
+    rng = np.random.default_rng(0)
+    known = build(scene, task.skeleton, [0.5] * len(task.skeleton)).known  # as in a trace: s0 and the static parts exact
+    x = known.apply(torch.as_tensor(rng.uniform(-1, 1, (3, spec.layout.dim)), dtype=torch.float32)).numpy()
+    frame = chain_frame(spec, x)
+    K = spec.num_links
+    assert set(frame.ghosts) == {"yellow_box", "hook"}  # the rack never moves
+    box_pos = frame.ghosts["yellow_box"][0]
+    assert box_pos.shape == (3 * K, 3)  # the box moves in the first step and stays "moved"
+    assert frame.ghosts["hook"][0].shape == (3 * (K - 2), 3)  # the hook from the third step on
+    assert len(frame.markers.grasp_pos) == 2 * 3 and len(frame.markers.place_pos) == 3 and len(frame.markers.strokes) == 3
+    assert frame.link_colors.shape == (K, 3) and len({tuple(c) for c in frame.link_colors}) == K
+    # paths run object by object (in the scene's order), candidate by candidate: the box's first segment
+    # leaves from its start pose
+    assert list(frame.ghosts) == ["hook", "yellow_box"]
+    first_box = len(frame.ghosts["hook"][0])
+    assert np.allclose(frame.paths[first_box, 0], scene.get("yellow_box").pose.position, atol=1e-3)
+    # a place marker is where the place action puts the object, seen from the previous node (node 1)
+    states, actions = spec.states(x), spec.actions(x)
+    before = E.decode(states[0, 1], scene)
+    expected = PRIMITIVES["place"].object_pose(before, "yellow_box", "table", PRIMITIVES["place"].scale(actions[0, 1]))
+    assert np.allclose(frame.markers.place_pos[0], expected.position, atol=1e-6)
+    assert np.allclose(spec.flat(states, actions), np.clip(x, -1, 1), atol=1e-6)
+
+
+def test_placement_checks_and_settles(world):
+    scene = settled(world, sample_scene("hook_reach/2", 0))
+    box = scene.get("blue_box")
+    x, y = 0.55, -0.3
+    if any(math.dist((x, y), o.pose.position[:2]) < 0.15 for o in scene.objects if o.name != "blue_box"):
+        x, y = 0.45, 0.35
+    moved = place(world, scene, "blue_box", x, y, 0.3)
+    p = moved.get("blue_box").pose
+    assert math.dist(p.position[:2], (x, y)) < 0.01 and abs(p.yaw - 0.3) < 0.02
+    assert abs(p.position[2] - box.size[2] / 2) < 0.005  # standing on the table
+    assert world.read().get("blue_box").pose.distance(p)[0] < 1e-6  # the world holds what the studio shows
+    for where, message in (((1.2, 0.0), "off the table"),  # and onto the middle of the hook's handle: ((0.05, 0.02), "robot's base"),
+                           (tuple(moved.get("hook").pose.transform((0.0, -0.09, 0.0))[:2]), "interpenetrate hook")):
+        with pytest.raises(PlacementError, match=message):
+            place(world, moved, "blue_box", *where, 0.0)
+        assert world.read().get("blue_box").pose.distance(p)[0] < 1e-4  # reverted
+    rack = moved.get("rack")
+    on_rack = place(world, moved, "blue_box", rack.pose.position[0], rack.pose.position[1], 0.0)
+    from gsc.world import predicates as P
+
+    assert P.on(on_rack, "blue_box", "rack")  # dropped onto the rack, it rests on its top
+    carried = place(world, on_rack, "rack", rack.pose.position[0] - 0.03, rack.pose.position[1], rack.pose.yaw)
+    assert P.on(carried, "blue_box", "rack")  # what rests on the rack travels with it
+    assert abs(carried.get("blue_box").pose.position[0] - on_rack.get("blue_box").pose.position[0] + 0.03) < 0.01
+
+
+def test_meshes_face_outwards():
+    for v, f in (G.box((0.1, 0.2, 0.3)), G.cylinder(0.02, 0.4), G.object_mesh("rack", (0.22, 0.32, 0.16))):
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        normal = np.cross(b - a, c - a)
+        if len(v) == 8 or len(f) == 64:  # convex solids: every face points away from the centre
+            assert (np.einsum("ij,ij->i", normal, (a + b + c) / 3 - v.mean(0)) > 0).all()
+        assert f.max() < len(v)
+    v, _ = G.object_mesh("hook", (0.40, 0.22, 0.04))
+    assert np.allclose(v.min(0), (-0.2, -0.11, -0.02), atol=1e-6) and np.allclose(v.max(0), (0.2, 0.11, 0.02), atol=1e-6)
+    colors = G.chain_colors(5)
+    assert colors.shape == (5, 3) and tuple(colors[0]) == (59, 76, 192) and tuple(colors[-1]) == (214, 48, 39)
