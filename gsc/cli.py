@@ -131,7 +131,8 @@ def _eval(args: argparse.Namespace) -> int:
     plan = json.loads(args.plan) if args.plan else {}
     cem = json.loads(args.cem) if args.cem else {}
     config = EvalConfig(task=args.task, planner=args.planner, trials=args.trials, workers=args.workers, seed=args.seed,
-                        out=args.out, best_of=args.best_of, plan=plan, cem=cem, models=args.models)
+                        out=args.out, best_of=args.best_of, plan=plan, cem=cem, models=args.models,
+                        closed_loop=args.closed_loop, perturb_after=args.perturb_after)
     _write_json(None, evaluate(config)["summary"])
     return 0
 
@@ -165,6 +166,8 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan", default=None, help='GSC parameters as JSON, e.g. \'{"gamma": 0.5, "candidates": 32}\'')
     p.add_argument("--cem", default=None, help="CEM parameters as JSON")
     p.add_argument("--models", default=None)
+    p.add_argument("--closed-loop", default=None, choices=["replan", "open"], help="execute-monitor-replan, or its open-loop baseline")
+    p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
     p.set_defaults(func=_eval)
     r = sub.add_parser("report", help="results -> markdown table, summary.json and a bar chart")
     r.add_argument("--results", default="docs/results")

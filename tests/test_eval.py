@@ -44,3 +44,13 @@ def test_report_builds_from_results(tmp_path):
     table = markdown(summary)
     assert "| hook_reach/1 | 0.75 | 1.00 | 0.25 | - | - | 0.84 | 0.88 | 0.54 | 4 |" in table
     assert (tmp_path / "success.png").stat().st_size > 1000 and json.loads((tmp_path / "summary.json").read_text()) == summary
+
+
+@pytest.mark.parametrize("mode", ["replan", "open"])
+def test_closed_loop_trials_run_with_a_perturbation(tmp_path, tiny_models, mode):
+    config = EvalConfig(task="hook_reach/1", planner="gsc", trials=1, seed=1, models=str(tiny_models),
+                        plan={"candidates": 2, "steps": 2}, closed_loop=mode, perturb_after=2)
+    record = evaluate(config, progress=False)["trials"][0]
+    assert record["events"] and all(0.0 <= e["q"] <= 1.0 for e in record["events"])
+    if mode == "open":
+        assert record["replans"] == 0 and [e["step"] for e in record["events"]] == [1, 2, 3, 4]

@@ -46,11 +46,15 @@ class EvalConfig:
     plan: dict = field(default_factory=dict)  # PlanParams fields for gsc
     cem: dict = field(default_factory=dict)  # CEMParams fields for the CEM planners
     models: str | None = None
+    closed_loop: str | None = None  # "replan" (execute-monitor-replan) or "open" (its open-loop baseline), gsc only
+    perturb_after: int | None = None  # the perturbation protocol: displace an object after this step (1-based)
 
     def __post_init__(self):
         get(self.task)
         if self.planner not in PLANNERS:
             raise ValueError(f"unknown planner {self.planner!r} (known: {', '.join(PLANNERS)})")
+        if self.closed_loop not in (None, "replan", "open") or (self.closed_loop and self.planner != "gsc"):
+            raise ValueError("closed_loop is 'replan' or 'open', with the gsc planner")
         if self.trials < 1 or self.workers < 1 or self.best_of < 1:
             raise ValueError("trials, workers and best_of must be positive")
 
@@ -101,6 +105,8 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
             return record
         library = _library(config.models)
         generator = torch.Generator().manual_seed(seed)
+        if config.closed_loop:
+            return {**record, **_closed_loop_trial(config, task, scene, world, library, generator, seed, start)}
         if config.planner == "gsc":
             from gsc.planning.planner import PlanParams, plan
 
@@ -126,14 +132,41 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
     return record
 
 
+def _closed_loop_trial(config: EvalConfig, task, scene, world, library, generator, seed: int, start: float) -> dict:
+    from gsc.planning.closed_loop import displace_after, run_closed_loop
+    from gsc.planning.planner import PlanParams
+
+    perturb = None
+    if config.perturb_after is not None:
+        perturb = displace_after(config.perturb_after - 1, np.random.default_rng([seed, 99]))
+    result = run_closed_loop(world, scene, task.skeleton, task.goal, PlanParams(**config.plan), library, generator,
+                             perturb=perturb, replan=config.closed_loop == "replan")
+    last = result.events[-1] if result.events else None
+    failed = next((e for e in result.events if not e.success), None)
+    return {
+        "success": result.success,
+        "planning_s": time.perf_counter() - start,
+        "replans": result.replans,
+        "events": [{"step": e.step + 1, "primitive": e.primitive, "success": e.success, "q": e.q,
+                    "replan_from": None if e.replan_from is None else e.replan_from + 1, "why": e.why} for e in result.events],
+        "failed_step": None if result.success or failed is None else failed.step + 1,
+        "failed_primitive": None if result.success or failed is None else failed.primitive,
+        "reason": "" if result.success else (last.why if last and last.why else
+                                             ("goal not met: " + ", ".join(result.goal_failures) if result.goal_failures else "a step failed")),
+    }
+
+
 def summarise(records: list[dict], config: EvalConfig) -> dict:
     n = len(records)
     out = {"task": config.task, "planner": config.planner, "trials": n,
            "success": sum(r["success"] for r in records) / n,
            "planning_s_mean": float(np.mean([r["planning_s"] for r in records]))}
-    if config.planner == "gsc":
+    if config.planner == "gsc" and not config.closed_loop:
         out["best_of_k_success"] = sum(r["best_of_k_success"] for r in records) / n
         out["best_of"] = config.best_of
+    if config.closed_loop:
+        out["closed_loop"], out["perturb_after"] = config.closed_loop, config.perturb_after
+        out["replans_mean"] = float(np.mean([r["replans"] for r in records]))
     failures: dict[str, int] = {}
     for r in records:
         if not r["success"]:

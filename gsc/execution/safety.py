@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gsc.execution.base import SafetyRefusal
+from gsc.perception.calibration import read_pose
 from gsc.world.motion import Gripper, Move, MotionScript
 from gsc.world.poses import Pose, up_vector
 from gsc.world.primitives import PRIMITIVES, Outcome, PrimitiveError
@@ -135,16 +136,6 @@ class RobotCalibration:
             raise ValueError(f"{path}: no such calibration file") from None
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e})") from None
-
-
-def read_pose(data, where: str) -> Pose:
-    """A pose from {"position": [x, y, z], "orientation": [w, x, y, z]}, with the field named in errors."""
-    if not isinstance(data, dict) or "position" not in data:
-        raise ValueError(f"{where}: expected {{'position': [x, y, z], 'orientation': [w, x, y, z]}}")
-    p, q = data["position"], data.get("orientation", [1.0, 0.0, 0.0, 0.0])
-    if len(p) != 3 or len(q) != 4 or not np.all(np.isfinite(np.array([*p, *q], dtype=float))):
-        raise ValueError(f"{where}: position needs 3 finite numbers and orientation 4 (w, x, y, z)")
-    return Pose.make(p, q)
 
 
 @dataclass(frozen=True)

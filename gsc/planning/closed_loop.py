@@ -1,0 +1,172 @@
+"""Closed loop: execute a step, monitor, and re-plan the rest of the skeleton when needed.
+
+After every step the monitor looks at what a robot could know: the observed scene (here the
+simulator's, on hardware perception's), Q(s, s') of the step just run on the observed states,
+the skeleton's symbolic preconditions from the observed scene, and how far every object is from
+where the plan predicted it. It re-plans
+
+- the rest of the skeleton from the current state, when the step failed (Q below `q_threshold`)
+  or the world moved away from the prediction (an object more than `drift` from it: a
+  perturbation);
+- from an earlier skill, when the rest of the skeleton is no longer valid from here (a
+  precondition was lost, e.g. a box knocked out of reach): the latest earlier step from which the
+  skeleton validates again.
+
+`observe` (the scene after each step) and `perturb` (applied to the world after a given step, for
+the perturbation protocol) are arguments, so the same loop serves the simulator and hardware.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from gsc.models.library import SkillLibrary
+from gsc.planning.planner import PlanParams, plan
+from gsc.world import encoding as E
+from gsc.world import predicates as P
+from gsc.world.poses import Pose
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import Scene
+from gsc.world.sim import TableWorld
+from gsc.world.skeleton import SkeletonError, Step, parse, validate
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    q_threshold: float = 0.5
+    drift: float = 0.03  # m: an object this far from its predicted position means the world changed
+    max_replans: int = 4
+    max_steps: int = 24  # executed steps in all, re-runs included
+
+
+@dataclass
+class LoopEvent:
+    step: int  # index in the skeleton
+    primitive: str
+    success: bool  # the simulator's own judgement (for the record; the monitor does not read it)
+    q: float
+    replan_from: int | None = None  # where re-planning restarted, if it did
+    why: str = ""
+
+
+@dataclass
+class LoopResult:
+    success: bool
+    scene: Scene
+    events: list[LoopEvent] = field(default_factory=list)
+    replans: int = 0
+    goal_failures: list[str] = field(default_factory=list)
+
+
+def resume_index(skeleton, scene: Scene, current: int) -> int | None:
+    """The latest step i <= current from which skeleton[i:] validates from `scene` (None: none does)."""
+    steps = parse(skeleton)
+    for i in range(min(current, len(steps) - 1), -1, -1):
+        try:
+            validate(steps[i:], scene)
+            return i
+        except SkeletonError:
+            continue
+    return None
+
+
+def drifted(observed: Scene, predicted: Scene, tolerance: float) -> str | None:
+    for o in observed.objects:
+        d = float(np.linalg.norm(o.pose.p - predicted.get(o.name).pose.p))
+        if d > tolerance and observed.held != o.name:
+            return f"{o.name} is {d * 100:.1f} cm from where the plan expected it"
+    return None
+
+
+def q_of(library: SkillLibrary, step: Step, before: Scene, after: Scene) -> float:
+    rows = E.permutation(before, step.args)
+    s = E.normalize(E.encode(before))[rows].reshape(1, -1)
+    s2 = E.normalize(E.encode(after))[rows].reshape(1, -1)
+    with torch.no_grad():
+        return float(library.classifiers[step.primitive](torch.as_tensor(s, dtype=torch.float32), torch.as_tensor(s2, dtype=torch.float32)))
+
+
+def monitor(steps, index: int, q: float, observed: Scene, predicted: Scene, config: LoopConfig) -> tuple[str | None, int | None]:
+    """(why re-plan or None, the step to go on from or None if none can) after step `index`."""
+    K = len(steps)
+    if q < config.q_threshold:
+        why, nxt = f"Q = {q:.2f} after {steps[index]}", index
+    else:
+        why, nxt = (drifted(observed, predicted, config.drift) if index + 1 < K else None), index + 1
+    if nxt < K:
+        try:
+            validate(steps[nxt:], observed)
+        except SkeletonError as e:
+            why, nxt = f"precondition lost ({e})", resume_index(steps, observed, nxt)
+    return why, nxt
+
+
+def run_closed_loop(
+    world: TableWorld,
+    scene: Scene,
+    skeleton,
+    goal,
+    params: PlanParams,
+    library: SkillLibrary,
+    generator: torch.Generator,
+    config: LoopConfig = LoopConfig(),
+    perturb: Callable[[TableWorld, Scene, int], Scene] | None = None,
+    replan: bool = True,
+) -> LoopResult:
+    """Run `skeleton` from `scene` in `world`, re-planning as described above; with `replan=False`
+    the first plan is executed open loop to the end (the baseline)."""
+    steps = parse(skeleton)
+    result = LoopResult(False, scene)
+    current, offset = plan(scene, steps, params, generator, library), 0  # offset: the step the plan starts at
+    index, executed = 0, 0
+    while index < len(steps) and executed < config.max_steps:
+        step = steps[index]
+        out = PRIMITIVES[step.primitive].execute(world, scene, step.args, current.actions[index - offset])
+        executed += 1
+        observed = perturb(world, out.scene, index) if perturb is not None else out.scene
+        event = LoopEvent(index, step.primitive, out.success, q_of(library, step, scene, observed))
+        result.events.append(event)
+        predicted = current.predicted_scene(index - offset + 1)
+        scene = observed
+        if not replan:
+            index += 1
+            continue
+        why, nxt = monitor(steps, index, event.q, observed, predicted, config)
+        if why is None:
+            index = nxt
+            continue
+        if nxt is None or result.replans >= config.max_replans:
+            event.why = why + ("; no earlier step can resume" if nxt is None else "; out of re-plans")
+            break
+        result.replans += 1
+        event.replan_from, event.why = nxt, why
+        current, offset, index = plan(scene, steps[nxt:], params, generator, library), nxt, nxt
+    result.scene = scene
+    result.goal_failures = P.failing(scene, goal)
+    result.success = index >= len(steps) and not result.goal_failures
+    return result
+
+
+def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05, high: float = 0.10):
+    """The perturbation protocol: after step `step_index` (0-based), one object not in the hand is
+    moved 5-10 cm in a random direction along the table and the world settles."""
+
+    def perturb(world: TableWorld, scene: Scene, index: int) -> Scene:
+        if index != step_index:
+            return scene
+        candidates = [o for o in scene.objects if o.name != scene.held and o.kind != "rack" and P.upright(scene, o.name)]
+        if not candidates:
+            return scene
+        o = candidates[int(rng.integers(len(candidates)))]
+        angle, dist = rng.uniform(0, 2 * np.pi), rng.uniform(low, high)
+        x, y, z = o.pose.position
+        moved = scene.with_pose(o.name, Pose.make((x + dist * np.cos(angle), y + dist * np.sin(angle), z), o.pose.orientation))
+        world.reset(moved)
+        world.settle()
+        return world.read()
+
+    return perturb
