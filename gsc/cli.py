@@ -53,9 +53,11 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
 def _collect(args: argparse.Namespace) -> int:
     from gsc.data.collect import CollectConfig, collect
 
+    from gsc.runner import make_runner
+
     config = CollectConfig(skill=args.skill, successes=args.successes, workers=args.workers, out=args.out,
                            seed=args.seed, shard_size=args.shard_size)
-    _write_json(None, collect(config))
+    _write_json(None, collect(config, runner=make_runner(args.workers, args.ray)))
     return 0
 
 
@@ -67,6 +69,7 @@ def _add_collect(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="data")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--shard-size", type=int, default=50)
+    p.add_argument("--ray", default=None, help="run on Ray: 'local' or a cluster address (default: local processes)")
     p.set_defaults(func=_collect)
 
 
@@ -133,7 +136,9 @@ def _eval(args: argparse.Namespace) -> int:
     config = EvalConfig(task=args.task, planner=args.planner, trials=args.trials, workers=args.workers, seed=args.seed,
                         out=args.out, best_of=args.best_of, plan=plan, cem=cem, models=args.models,
                         closed_loop=args.closed_loop, perturb_after=args.perturb_after)
-    _write_json(None, evaluate(config)["summary"])
+    from gsc.runner import make_runner
+
+    _write_json(None, evaluate(config, runner=make_runner(args.workers, args.ray))["summary"])
     return 0
 
 
@@ -166,6 +171,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan", default=None, help='GSC parameters as JSON, e.g. \'{"gamma": 0.5, "candidates": 32}\'')
     p.add_argument("--cem", default=None, help="CEM parameters as JSON")
     p.add_argument("--models", default=None)
+    p.add_argument("--ray", default=None, help="run on Ray: 'local' or a cluster address (default: local processes)")
     p.add_argument("--closed-loop", default=None, choices=["replan", "open"], help="execute-monitor-replan, or its open-loop baseline")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
     p.set_defaults(func=_eval)

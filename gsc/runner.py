@@ -52,3 +52,12 @@ def _drain(pending: dict[Future, Any], until: int) -> Iterator[tuple[Any, Any]]:
         for f in done:
             item = pending.pop(f)
             yield item, f.result()
+
+
+def make_runner(workers: int = 1, ray: str | None = None):
+    """Local processes by default; Ray with `ray="local"` (a local Ray instance) or a cluster address."""
+    if ray is None:
+        return LocalRunner(workers)
+    from gsc.ray_runner import RayRunner
+
+    return RayRunner(workers, address=ray)
