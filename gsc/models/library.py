@@ -49,28 +49,24 @@ def load_skill_model(skill: str, root: str | Path | None = None, precision: torc
     return SkillModel(skill, net, schedule, tuple(config["moves"]), precision)
 
 
-def load_classifier(skill: str, root: str | Path | None = None) -> SuccessClassifier:
-    path = Path(root or DEFAULT_ROOT) / skill / "q"
+def _load_small(skill: str, name: str, kind: str, model_cls, config_cls, root) -> torch.nn.Module:
+    """A classifier or dynamics checkpoint: config checked, weights loaded, eval mode."""
+    path = Path(root or DEFAULT_ROOT) / skill / name
     config = ckpt.read_config(path)
-    ckpt.expect(config, "kind", "classifier", path)
+    ckpt.expect(config, "kind", kind, path)
     ckpt.expect(config, "skill", skill, path)
     ckpt.expect(config, "normalisation", E.NORMALISATION, path)
-    model = SuccessClassifier(_dataclass_from(ClassifierConfig, config.get("architecture"), path))
+    model = model_cls(_dataclass_from(config_cls, config.get("architecture"), path))
     ckpt.load_weights(path, model)
-    model.eval()
-    return model
+    return model.eval()
+
+
+def load_classifier(skill: str, root: str | Path | None = None) -> SuccessClassifier:
+    return _load_small(skill, "q", "classifier", SuccessClassifier, ClassifierConfig, root)
 
 
 def load_dynamics(skill: str, root: str | Path | None = None) -> DynamicsModel:
-    path = Path(root or DEFAULT_ROOT) / skill / "dynamics"
-    config = ckpt.read_config(path)
-    ckpt.expect(config, "kind", "dynamics", path)
-    ckpt.expect(config, "skill", skill, path)
-    ckpt.expect(config, "normalisation", E.NORMALISATION, path)
-    model = DynamicsModel(_dataclass_from(DynamicsConfig, config.get("architecture"), path))
-    ckpt.load_weights(path, model)
-    model.eval()
-    return model
+    return _load_small(skill, "dynamics", "dynamics", DynamicsModel, DynamicsConfig, root)
 
 
 @dataclass
