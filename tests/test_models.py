@@ -11,7 +11,7 @@ from gsc.data.dataset import TransitionDataset
 from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import auroc
-from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig, token_mask
+from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
 from gsc.models.library import load_classifier, load_skill_model
 from gsc.models.skill import loss_weights, static_known, training_masks, untouched_rows
 from gsc.models.train import TrainConfig, train
@@ -109,8 +109,6 @@ def test_loss_weights_give_the_action_a_third():
 
 
 def test_marginals_see_only_their_tokens():
-    mask = token_mask(torch.tensor([JOINT, S_IN, S_OUT]), 8)
-    assert mask[0].all() and mask[1, :8].all() and not mask[1, 8:].any() and mask[2, 9:].all() and not mask[2, :9].any()
     net = ScoreNet(ScoreNetConfig(depth=1)).eval()
     for p in net.parameters():  # leave adaLN-Zero's identity start so outputs depend on the inputs
         torch.nn.init.normal_(p, std=0.1)
@@ -119,6 +117,11 @@ def test_marginals_see_only_their_tokens():
     y[:, E.STATE_DIM:] += 1.0  # change a and s'
     t, part = torch.tensor([0.5]), torch.tensor([S_IN])
     assert torch.allclose(net(x, t, part)[:, : E.STATE_DIM], net(y, t, part)[:, : E.STATE_DIM], atol=1e-6)
+    assert (net(x, t, part)[:, E.STATE_DIM :] == 0).all()  # a marginal of s says nothing about a or s'
+    joint = torch.tensor([JOINT])
+    assert not torch.allclose(net(x, t, joint)[:, : E.STATE_DIM], net(y, t, joint)[:, : E.STATE_DIM])
+    mixed = net(torch.cat([x, x, x]), t.repeat(3), torch.tensor([JOINT, S_IN, S_OUT]))  # one call, three parts
+    assert torch.allclose(mixed[1, : E.STATE_DIM], net(x, t, part)[0, : E.STATE_DIM], atol=1e-6)
 
 
 def test_auroc():

@@ -5,7 +5,7 @@ and a known flag per value (1 where the value is given clean: the start state, s
 objects the skill does not move), so one network serves joint, conditional and inpainting use.
 Object identity enters as an embedding of the row's place in the skill's object order; time and
 the asked-for part (joint, marginal of s, marginal of s') condition every block through adaLN-Zero.
-Absent tokens of a marginal are masked out of attention. The network predicts v = alpha eps - sigma x0.
+A marginal runs on its own tokens only. The network predicts v = alpha eps - sigma x0.
 
 Sizes follow the paper's table: hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1.
 """
@@ -79,16 +79,15 @@ class Block(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(h, 6 * h))
 
-    def attention(self, x: Tensor, mask: Tensor | None) -> Tensor:
+    def attention(self, x: Tensor) -> Tensor:
         M, T, H = x.shape
         q, k, v = self.qkv(x).reshape(M, T, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4)  # (M, heads, T, d)
-        attn_mask = None if mask is None else mask[:, None, None, :]  # (M, 1, 1, T): which keys exist
-        out = Fn.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)  # (M, heads, T, d)
+        out = Fn.scaled_dot_product_attention(q, k, v)  # (M, heads, T, d)
         return self.proj(out.transpose(1, 2).reshape(M, T, H))
 
-    def forward(self, x: Tensor, c: Tensor, mask: Tensor | None) -> Tensor:
+    def forward(self, x: Tensor, c: Tensor) -> Tensor:
         shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)
-        x = x + gate1[:, None] * self.drop(self.attention(modulate(self.norm1(x), shift1, scale1), mask))
+        x = x + gate1[:, None] * self.drop(self.attention(modulate(self.norm1(x), shift1, scale1)))
         x = x + gate2[:, None] * self.drop(self.mlp(modulate(self.norm2(x), shift2, scale2)))
         return x
 
@@ -101,10 +100,9 @@ class FinalLayer(nn.Module):
         self.state = nn.Linear(hidden, out_state)
         self.action = nn.Linear(hidden, out_action)
 
-    def forward(self, x: Tensor, c: Tensor, rows: int) -> tuple[Tensor, Tensor, Tensor]:
+    def modulated(self, x: Tensor, c: Tensor) -> Tensor:
         shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
-        x = modulate(self.norm(x), shift, scale)
-        return self.state(x[:, :rows]), self.action(x[:, rows]), self.state(x[:, rows + 1 :])
+        return modulate(self.norm(x), shift, scale)
 
 
 class ScoreNet(nn.Module):
@@ -149,32 +147,45 @@ class ScoreNet(nn.Module):
         S = R * F
         return x[:, :S].reshape(-1, R, F), x[:, S : S + A], x[:, S + A :].reshape(-1, R, F)
 
-    def forward(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor:
-        """x (M, W), t (M,), parts (M,) long, known (M, W) bool or None -> v (M, W)."""
-        M, R = x.shape[0], self.cfg.rows
+    def embed(self, x: Tensor, known: Tensor | None) -> Tensor:
+        """Tokens (M, 2R + 1, h) of the flat inputs and their known flags."""
         k = torch.zeros_like(x) if known is None else known.to(x.dtype)
         (s, a, s2), (ks, ka, ks2) = self.split(x), self.split(k)
         obj = self.object_embedder.weight  # (R, h)
         types = self.token_type.weight  # (3, h)
-        tokens = torch.cat(
+        return torch.cat(
             [
                 self.state_embedder(torch.cat([s, ks], -1)) + obj + types[0],  # (M, R, h)
                 (self.action_embedder(torch.cat([a, ka], -1)) + types[1])[:, None],  # (M, 1, h)
                 self.state_embedder(torch.cat([s2, ks2], -1)) + obj + types[2],  # (M, R, h)
             ],
             dim=1,
-        )  # (M, 2R + 1, h)
+        )
+
+    def forward(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor:
+        """x (M, W), t (M,), parts (M,) long, known (M, W) bool or None -> v (M, W).
+
+        Rows are run in groups by part, each on its own tokens only: the joint on all 17, a marginal
+        on its 8 (the same result as masking the others out of attention, at half the cost).
+        """
+        M, R, F, A = x.shape[0], self.cfg.rows, self.cfg.features, self.cfg.action_dim
+        S = R * F
+        tokens = self.embed(x, known)  # (M, 2R + 1, h)
         c = self.t_embedder(t) + self.part_embedder(parts)  # (M, h)
-        present = token_mask(parts, R)  # (M, 2R + 1)
-        mask = None if bool(present.all()) else present
-        for block in self.blocks:
-            tokens = block(tokens, c, mask)
-        vs, va, vs2 = self.final_layer(tokens, c, R)  # (M, R, F), (M, A), (M, R, F)
-        return torch.cat([vs.reshape(M, -1), va, vs2.reshape(M, -1)], dim=-1)  # (M, W)
-
-
-def token_mask(parts: Tensor, rows: int) -> Tensor:
-    """Which tokens a part has: all for the joint, the s rows for S_IN, the s' rows for S_OUT, (M, 2R + 1)."""
-    idx = torch.arange(2 * rows + 1, device=parts.device)
-    p = parts[:, None]
-    return (p == JOINT) | ((p == S_IN) & (idx < rows)) | ((p == S_OUT) & (idx > rows))
+        out = x.new_zeros(M, 2 * S + A)
+        for part, first, last in ((JOINT, 0, 2 * R + 1), (S_IN, 0, R), (S_OUT, R + 1, 2 * R + 1)):
+            rows = (parts == part).nonzero().squeeze(-1)
+            if rows.numel() == 0:
+                continue
+            h, cr = tokens[rows, first:last], c[rows]
+            for block in self.blocks:
+                h = block(h, cr)
+            h = self.final_layer.modulated(h, cr)
+            if part == JOINT:
+                out[rows] = torch.cat([self.final_layer.state(h[:, :R]).reshape(-1, S), self.final_layer.action(h[:, R]),
+                                       self.final_layer.state(h[:, R + 1 :]).reshape(-1, S)], dim=-1).to(out.dtype)
+            elif part == S_IN:
+                out[rows, :S] = self.final_layer.state(h).reshape(-1, S).to(out.dtype)
+            else:
+                out[rows, S + A :] = self.final_layer.state(h).reshape(-1, S).to(out.dtype)
+        return out

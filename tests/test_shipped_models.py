@@ -1,0 +1,35 @@
+"""The shipped checkpoints in assets/models: they load by default, and plan every task end to end."""
+
+import numpy as np
+import pytest
+import torch
+
+from gsc.execution.sim import SimExecutor
+from gsc.models.library import DEFAULT_ROOT, SKILLS, SkillLibrary
+from gsc.planning.planner import PlanParams, plan
+from gsc.world.sim import TableWorld
+from gsc.world.tasks import TASKS, sample_scene
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return SkillLibrary.load()  # the default root: what every command uses
+
+
+def test_every_skill_ships_its_models(shipped):
+    for skill in SKILLS:
+        for name in ("score", "q", "dynamics", "card"):
+            suffix = ".md" if name == "card" else ".json"
+            assert (DEFAULT_ROOT / skill / f"{name}{suffix}").exists(), f"{skill}/{name}{suffix}"
+        assert shipped.dynamics(skill) is not None
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_plans_every_task_end_to_end(shipped, world, name):
+    task = TASKS[name]
+    scene = sample_scene(task, 0)
+    p = plan(scene, task.skeleton, PlanParams(candidates=2, steps=3), torch.Generator().manual_seed(0), shipped)
+    assert p.actions.shape == (len(task.skeleton), 4) and np.all(np.abs(p.actions) <= 1.0)
+    assert np.all((p.candidate_scores >= 0) & (p.candidate_scores <= 1))
+    result = SimExecutor(world).run(scene, p.skeleton, p.actions)
+    assert result.reports and result.reports[0].status in ("succeeded", "failed")
