@@ -142,6 +142,25 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from gsc.eval.evaluate import EvalConfig
+    from gsc.eval.studies import STUDIES
+    from gsc.runner import make_runner
+
+    base = EvalConfig(task="hook_reach/1", trials=args.trials, workers=args.workers, seed=args.seed, best_of=args.best_of,
+                      plan=json.loads(args.plan) if args.plan else {}, cem=json.loads(args.cem) if args.cem else {},
+                      models=args.models)
+    runner = make_runner(args.workers, args.ray)
+    kwargs = {}
+    if args.name == "main":
+        from gsc.world.tasks import TASKS
+
+        kwargs["tasks"] = tuple(args.tasks.split(",")) if args.tasks else tuple(TASKS)
+        kwargs["planners"] = tuple(args.planners.split(","))
+    _write_json(None, STUDIES[args.name](base, Path(args.results), runner=runner, **kwargs))
+    return 0
+
+
 def _report(args: argparse.Namespace) -> int:
     from gsc.eval.report import build, markdown
 
@@ -175,6 +194,20 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--closed-loop", default=None, choices=["replan", "open"], help="execute-monitor-replan, or its open-loop baseline")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
     p.set_defaults(func=_eval)
+    st = sub.add_parser("study", help="an evaluation campaign: main table, constraints, gamma, closed loop")
+    st.add_argument("name", choices=["main", "constraints", "gamma", "closed_loop"])
+    st.add_argument("--trials", type=int, default=100)
+    st.add_argument("--workers", type=int, default=1)
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--best-of", type=int, default=5)
+    st.add_argument("--plan", default=None, help="GSC parameters as JSON")
+    st.add_argument("--cem", default=None, help="CEM parameters as JSON")
+    st.add_argument("--tasks", default=None, help="main: comma-separated tasks (default: all ten)")
+    st.add_argument("--planners", default="gsc,random_cem,policy_cem", help="main: comma-separated planners")
+    st.add_argument("--results", default="docs/results")
+    st.add_argument("--models", default=None)
+    st.add_argument("--ray", default=None)
+    st.set_defaults(func=_study)
     r = sub.add_parser("report", help="results -> markdown table, summary.json and a bar chart")
     r.add_argument("--results", default="docs/results")
     r.set_defaults(func=_report)

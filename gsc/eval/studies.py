@@ -1,0 +1,106 @@
+"""The evaluation's campaigns: the main table, the constraint and gamma studies, the closed loop.
+
+Each writes `gsc eval` result files under `docs/results/` (one per task and setting) and a small
+summary; `gsc report` turns the main table into markdown and a plot.
+
+- `main`: every task x planner (GSC, Random CEM, Policy CEM); on constrained packing GSC plans
+  with the spread-placements constraint, as the paper's comparison does.
+- `constraints`: constrained packing 1-3 with and without spread-placements guidance.
+- `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}.
+- `closed_loop`: the perturbation protocol (an object displaced 5-10 cm after step 2) on
+  hook_reach/1, constrained_packing/2 and rearrangement_push/1, with and without re-planning.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from gsc.eval.evaluate import EvalConfig, evaluate
+from gsc.eval.report import task_dir
+from gsc.world.tasks import TASKS
+
+SPREAD = ({"kind": "spread_placements", "weight": 1.0},)
+GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
+GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")
+LOOP_TASKS = ("hook_reach/1", "constrained_packing/2", "rearrangement_push/1")
+
+
+def main_plan(task: str, plan: dict) -> dict:
+    """GSC's settings for the main table on `task`."""
+    if task.startswith("constrained_packing") and "constraints" not in plan:
+        return {**plan, "constraints": SPREAD}
+    return plan
+
+
+def run_main(base: EvalConfig, root: Path, tasks=tuple(TASKS), planners=("gsc", "random_cem", "policy_cem"), runner=None) -> dict:
+    out = {}
+    for task in tasks:
+        for planner in planners:
+            path = task_dir(root, task) / f"{planner}.json"
+            plan = main_plan(task, base.plan) if planner == "gsc" else base.plan
+            config = replace(base, task=task, planner=planner, plan=plan, out=str(path))
+            out[f"{task} {planner}"] = evaluate(config, runner=runner)["summary"]["success"]
+    return out
+
+
+def run_constraints(base: EvalConfig, root: Path, runner=None) -> dict:
+    out: dict = {}
+    for task in ("constrained_packing/1", "constrained_packing/2", "constrained_packing/3"):
+        for label, constraints in (("with_guidance", SPREAD), ("without_guidance", ())):
+            path = root / "constraints" / task.replace("/", "_") / f"{label}.json"
+            config = replace(base, task=task, planner="gsc", plan={**base.plan, "constraints": constraints}, out=str(path))
+            out.setdefault(task, {})[label] = evaluate(config, runner=runner)["summary"]["success"]
+    _write(root / "constraints" / "summary.json", out)
+    return out
+
+
+def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
+    out: dict = {}
+    for task in GAMMA_TASKS:
+        for gamma in GAMMAS:
+            path = root / "gamma" / task.replace("/", "_") / f"gamma_{gamma:.2f}.json"
+            config = replace(base, task=task, planner="gsc", plan={**base.plan, "gamma": gamma}, out=str(path))
+            out.setdefault(task, {})[f"{gamma:.2f}"] = evaluate(config, runner=runner)["summary"]["success"]
+    _write(root / "gamma" / "summary.json", out)
+    plot_gamma(out, root / "gamma" / "gamma.png")
+    return out
+
+
+def run_closed_loop(base: EvalConfig, root: Path, runner=None) -> dict:
+    out: dict = {}
+    for task in LOOP_TASKS:
+        for mode in ("replan", "open"):
+            path = root / "closed_loop" / task.replace("/", "_") / f"{mode}.json"
+            config = replace(base, task=task, planner="gsc", closed_loop=mode, perturb_after=2, out=str(path))
+            summary = evaluate(config, runner=runner)["summary"]
+            out.setdefault(task, {})["with_replanning" if mode == "replan" else "without_replanning"] = summary["success"]
+    _write(root / "closed_loop" / "summary.json", out)
+    return out
+
+
+def plot_gamma(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for task, rates in summary.items():
+        ax.plot([float(g) for g in rates], list(rates.values()), marker="o", label=task)
+    ax.set_xlabel("gamma (weight of the previous skill's marginal at a shared state)")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _write(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1) + "\n")
+
+
+STUDIES = {"main": run_main, "constraints": run_constraints, "gamma": run_gamma, "closed_loop": run_closed_loop}
