@@ -41,11 +41,17 @@ def plate_size(tag_size: float, family: str = "36h11") -> float:
 
 
 def projection(K: np.ndarray, width: int, height: int, near: float = 0.05, far: float = 5.0) -> list[float]:
-    """OpenGL projection (column-major) reproducing the pinhole K, with OpenCV's pixel-centre convention."""
+    """OpenGL projection (column-major) under which TinyRenderer draws a point where the pinhole K puts it.
+
+    TinyRenderer samples column i at window x = i and row r at window y = H - 1 - r (from the bottom),
+    so u = (x_ndc + 1) W / 2 and v = (1 - y_ndc) H / 2 - 1; measured: with these offsets the corners of
+    rendered tags land on their projections with no bias (under 0.05 px), where the textbook half-pixel
+    offsets leave a quarter-pixel one at supersample 2.
+    """
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     P = np.array([
-        [2 * fx / width, 0.0, 1 - 2 * (cx + 0.5) / width, 0.0],
-        [0.0, 2 * fy / height, 2 * (cy + 0.5) / height - 1, 0.0],
+        [2 * fx / width, 0.0, 1 - 2 * cx / width, 0.0],
+        [0.0, 2 * fy / height, 2 * (cy + 1) / height - 1, 0.0],
         [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],
         [0.0, 0.0, -1.0, 0.0],
     ])

@@ -1,0 +1,82 @@
+"""`gsc perceive`: the scene in one camera image, as JSON.
+
+    gsc perceive --image PATH --calib PATH [--tags PATH] [--expect NAME,... | --session PATH] [--json PATH]
+
+`--image` also takes `opencv:N` or `realsense` to grab a frame from a camera. With `--expect` or
+`--session` the named objects (or the session's) must all be seen: the exit status is 1 and the
+missing ones are named when they are not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from gsc.perception.calibration import DEFAULT_CAMERA, DEFAULT_TAG_MAP
+
+
+@dataclass(frozen=True)
+class PerceiveConfig:
+    image: str
+    calib: str = str(DEFAULT_CAMERA)
+    tags: str = str(DEFAULT_TAG_MAP)
+    expect: tuple[str, ...] = ()
+    session: str | None = None
+    json: str | None = None
+
+
+def run_perceive(config: PerceiveConfig, echo=print) -> int:
+    from gsc.perception.calibration import CameraCalibration, TagMap
+    from gsc.perception.reconstruct import observe
+    from gsc.perception.sources import open_source
+
+    camera, tags = CameraCalibration.load(config.calib), TagMap.load(config.tags)
+    expected = None
+    if config.session:
+        from gsc.session import load
+
+        expected = load(config.session).scene
+    source = open_source(config.image, camera.width, camera.height)
+    try:
+        obs = observe(source.read(), camera, tags, expected)
+    finally:
+        source.close()
+    for name in config.expect:
+        if name not in obs.seen:
+            obs.missing[name] = "its tag is not in the image" if tags.for_object(name) else "it has no tag in the tag map"
+    report = obs.to_json()
+    text = json.dumps(report, indent=1)
+    if config.json:
+        Path(config.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(config.json).write_text(text + "\n")
+    for name, s in obs.seen.items():
+        x, y, z = s.pose.position
+        echo(f"{name:>11}: tag {s.tag}, x {x:+.3f} y {y:+.3f} z {z:.3f} m, yaw {s.pose.yaw:+.3f} rad, on the {s.support}")
+    for name, why in report["missing"].items():
+        echo(f"{name:>11}: NOT SEEN ({why})")
+    for problem in obs.problems:
+        echo(f"warning: {problem}")
+    if obs.unknown:
+        echo(f"tags not in the tag map: {obs.unknown}")
+    if not config.json:
+        echo(text)
+    return 1 if obs.missing else 0
+
+
+def _perceive(args: argparse.Namespace) -> int:
+    expect = tuple(n.strip() for n in args.expect.split(",") if n.strip()) if args.expect else ()
+    return run_perceive(PerceiveConfig(args.image, args.calib, args.tags, expect, args.session, args.json))
+
+
+def add_perceive(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("perceive", help="AprilTags in a camera image -> the scene (real to sim)")
+    p.add_argument("--image", required=True, help="an image file, opencv:N (camera N) or realsense")
+    p.add_argument("--calib", default=str(DEFAULT_CAMERA), help="camera calibration JSON (intrinsics and extrinsics)")
+    p.add_argument("--tags", default=str(DEFAULT_TAG_MAP), help="tag-to-object map JSON")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--expect", default=None, help="comma-separated objects that must be seen")
+    g.add_argument("--session", default=None, help="a saved session whose objects must be seen")
+    p.add_argument("--json", default=None, help="write the observation here")
+    p.set_defaults(func=_perceive)
