@@ -10,6 +10,8 @@ time, so the UI stays responsive and a second Plan is refused with a message.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
 import threading
 import time
@@ -18,12 +20,11 @@ from pathlib import Path
 
 import viser
 
-from gsc.execution.base import StepReport
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import PlanningError
 from gsc.session import SessionError
 from gsc.world.layout import SamplingError
-from gsc.world.sim import DT, TableWorld
+from gsc.world.sim import TableWorld
 from gsc.world.tasks import TASKS, sample_scene
 
 from studio import sessions as sessions_io
@@ -37,15 +38,13 @@ from studio.placement import PlacementError, place, settled, yaw_of_gizmo
 from studio.plan_panel import PlanBar
 from studio.player import FrameCache, PlayerPanel
 from studio.quiet import Quiet
+from studio.runs import ExecutorFactory, Runs
 from studio.scene_view import SceneView
 from studio.sessions_panel import NONE, SessionsPanel
 from studio.task_panel import TaskPanel
 from studio.worker import Busy, Job, Jobs, run_plan
 
 DEFAULT_TASK = "hook_reach/1"
-SIM_DRAW_HZ = 30.0
-
-ExecutorFactory = Callable[[Callable[[TableWorld], None]], object]  # on_frame -> an Executor
 
 
 class Studio:
@@ -60,6 +59,8 @@ class Studio:
         executor_factory: ExecutorFactory | None = None,
         robot_factory: RobotFactory = franka_backend,
     ):
+        """`library`: the skill models; `executor_factory(on_frame)` makes the Simulate executor (default: a
+        SimExecutor in a world of its own); `robot_factory(address)` the Send-to-robot backend."""
         self.server, self.library = server, library
         self.sessions_root = Path(sessions_root)
         self.lock = threading.RLock()
@@ -68,13 +69,7 @@ class Studio:
         self.log: list[tuple[str, str, bool]] = []  # every notification: (title, body, is_error)
         self.status = "Ready."
         self.world = TableWorld()
-        self._sim_world: TableWorld | None = None
-        self.executor_factory = executor_factory or self._sim_executor
-        self.robot_factory = robot_factory
-        self.robot, self.robot_address, self.robot_armed = None, "", False
-        self._pending_send = False
-        self.reports: list[StepReport] = []
-        self.sim_speed = 1.0  # x real time; 0: as fast as the simulation runs
+        self.runs = Runs(self, executor_factory, robot_factory)
         self.frames = FrameCache()
         self.last_release_s: float | None = None
         self.state = S.new_state(task, seed, settled(self.world, sample_scene(task, seed)))
@@ -106,7 +101,7 @@ class Studio:
     def notify(self, client, title: str, body: str, error: bool = False) -> None:
         """Tell the browser that asked (a browser that has gone away simply misses it)."""
         self.log.append((title, body, error))
-        if client is None:
+        if client is None or client.client_id not in self.server.get_clients():
             return
         try:
             client.add_notification(title, body, color="red" if error else "green", auto_close_seconds=None if error else 6.0)
@@ -122,7 +117,7 @@ class Studio:
                 panel.refresh()
             self._draw_chain()
 
-    def _busy(self, client, what: str) -> bool:
+    def refuse_if_busy(self, client, what: str) -> bool:
         busy = self.jobs.busy
         if busy:
             self.notify(client, f"Cannot {what} now", f"{busy} is running: wait for it to finish or stop it.", error=True)
@@ -133,7 +128,7 @@ class Studio:
         """The scene or skeleton changed: an earlier plan no longer applies."""
         st = self.state
         st.plan, st.trace, st.step, st.rank = None, None, 0, 0
-        self.reports = []
+        self.runs.reports = []
         S.recheck_constraints(st)
         self.refresh()
 
@@ -141,7 +136,7 @@ class Studio:
 
     def select_task(self, task: str, seed: int, client=None) -> None:
         with self.lock:
-            if self._busy(client, "change the task"):
+            if self.refuse_if_busy(client, "change the task"):
                 return
             try:
                 scene = settled(self.world, sample_scene(task, int(seed)))
@@ -154,7 +149,7 @@ class Studio:
 
     def edit_skeleton(self, edit: Callable[[S.StudioState], None], client=None) -> None:
         with self.lock:
-            if self._busy(client, "edit the skeleton"):
+            if self.refuse_if_busy(client, "edit the skeleton"):
                 return
             try:
                 edit(self.state)
@@ -170,7 +165,7 @@ class Studio:
         """A drag ended: check and settle the new placement, or put the object back."""
         t0 = time.perf_counter()
         with self.lock:
-            if self._busy(client, "move objects"):
+            if self.refuse_if_busy(client, "move objects"):
                 return
             x, y = float(position[0]), float(position[1])
             try:
@@ -314,173 +309,6 @@ class Studio:
             if self.state.plan is not None and 0 <= rank < len(self.state.plan.ranking):
                 self.state.rank = rank
 
-    # --- simulation and robot -------------------------------------------------------------------
-
-    def _sim_executor(self, on_frame):
-        from gsc.execution.sim import SimExecutor
-
-        if self._sim_world is None:
-            self._sim_world = TableWorld()
-        return SimExecutor(world=self._sim_world, on_frame=on_frame, frame_every=8)
-
-    def simulate(self, client=None) -> Job | None:
-        with self.lock:
-            try:
-                plan = S.chosen(self.state)
-            except PlanningError as e:
-                self.notify(client, "Cannot simulate", str(e), error=True)
-                return None
-            try:
-                job = self.jobs.start("simulation", lambda j: self._run(j, self.executor_factory(self._animator(plan.scene)), plan),
-                                      lambda j: self._run_done(j, plan), client)
-            except Busy as e:
-                self.notify(client, "Simulation refused", str(e), error=True)
-                return None
-            self.reports = []
-            self.view.draw(plan.scene)
-            self.status = "Simulating the chosen plan..."
-            self.refresh_run()
-            return job
-
-    def _run(self, job: Job, executor, plan):
-        return executor.run(plan.scene, plan.skeleton, plan.actions, progress=self._on_report, stop=job.cancel)
-
-    def _animator(self, scene) -> Callable[[TableWorld], None]:
-        """on_frame for the simulation: the robot and objects drawn from the world, paced to real time x speed."""
-        names = scene.names
-        clock = {"t0": None, "steps0": 0, "drawn": 0.0}
-
-        def on_frame(world: TableWorld) -> None:
-            now = time.perf_counter()
-            if clock["t0"] is None:
-                clock["t0"], clock["steps0"] = now, world.steps
-            if self.sim_speed > 0:
-                ahead = (world.steps - clock["steps0"]) * DT / self.sim_speed - (now - clock["t0"])
-                if ahead > 0:
-                    time.sleep(min(ahead, 0.5))
-            if now - clock["drawn"] < 1.0 / SIM_DRAW_HZ:
-                return
-            clock["drawn"] = now
-            with self.lock, self.server.atomic():
-                self.view.set_robot(world.robot.joints(), world.robot.width())
-                for name in names:
-                    self.view.set_pose(name, world.pose(name))
-
-        return on_frame
-
-    def _on_report(self, report: StepReport) -> None:
-        with self.lock:
-            self.reports = [r for r in self.reports if r.index != report.index] + [report]
-            self.refresh_run()
-
-    def refresh_run(self) -> None:
-        with self.lock, self.quiet:
-            self.executor_panel.refresh()
-            self.plan_bar.refresh()
-
-    def _run_done(self, job: Job, plan) -> None:
-        with self.lock:
-            what = "Simulation" if job.name == "simulation" else "Robot run"
-            result = job.result
-            if job.error is not None:
-                self.status = f"{what} failed: {job.error}"
-                self.notify(job.client, f"{what} failed", str(job.error), error=True)
-            elif result is not None:
-                if result.scene is not None and job.name == "simulation":
-                    self.state.start_scene = plan.scene
-                    self.state.scene = result.scene
-                    self.world.reset(result.scene)
-                bad = result.first_failure
-                done = "stopped" if result.stopped else ("succeeded" if result.success else f"failed at step {bad.index + 1}: {bad.reason}")
-                self.status = f"{what} {done}."
-                self.notify(job.client, f"{what} {'done' if result.success else 'ended'}", self.status, error=not result.success)
-            self.refresh()
-
-    def stop_run(self) -> None:
-        if self.jobs.busy in ("simulation", "robot run"):
-            self.jobs.cancel()
-        if self.robot is not None and self.jobs.busy == "robot run":
-            try:
-                self.robot.stop()
-            except Exception as e:
-                self.notify(None, "Robot stop", str(e), error=True)
-
-    def back_to_start(self, client=None) -> None:
-        with self.lock:
-            if self._busy(client, "reset the scene") or self.state.start_scene is None:
-                return
-            self.state.scene, self.state.start_scene = self.state.start_scene, None
-            self.world.reset(self.state.scene)
-            self.reports = []
-            self.refresh()
-
-    def connect_robot(self, address: str, client=None) -> None:
-        with self.lock:
-            if self._busy(client, "connect to the robot"):
-                return
-            address = address.strip()
-            if not address:
-                self.notify(client, "No robot address", "Type the robot's address first.", error=True)
-                return
-            try:
-                backend = self.robot_factory(address)
-                backend.connect()
-            except Exception as e:
-                self.robot = None
-                self.notify(client, "Robot not connected", str(e), error=True)
-                return self.refresh_run()
-            self.robot, self.robot_address, self.robot_armed = backend, address, False
-            self.notify(client, "Robot connected", f"{address}: arm it to enable Send to robot.")
-            self.refresh_run()
-
-    def arm_robot(self, on: bool, client=None) -> None:
-        with self.lock:
-            if self.robot is None:
-                self.robot_armed = False
-                return self.refresh_run()
-            try:
-                self.robot.arm() if on else self.robot.disarm()
-                self.robot_armed = on
-            except Exception as e:
-                self.robot_armed = False
-                self.notify(client, "Robot", str(e), error=True)
-            self.refresh_run()
-
-    def request_send(self, client=None) -> None:
-        """Send to robot: checked here, then confirmed in a dialog (`confirm_send`)."""
-        with self.lock:
-            why = None
-            if self.state.plan is None:
-                why = "there is no plan yet: press Plan first"
-            elif self.robot is None:
-                why = "no robot is connected"
-            elif not self.robot_armed:
-                why = "the robot is not armed"
-            elif self.jobs.busy:
-                why = f"{self.jobs.busy} is running"
-            if why:
-                self.notify(client, "Cannot send to the robot", why, error=True)
-                return
-            self._pending_send = True
-            self.executor_panel.confirm(client, self.confirm_send)
-
-    def confirm_send(self, client=None) -> Job | None:
-        with self.lock:
-            if not self._pending_send or self.robot is None or not self.robot_armed:
-                return None
-            self._pending_send = False
-            plan = S.chosen(self.state)
-            robot = self.robot
-            try:
-                job = self.jobs.start("robot run", lambda j: self._run(j, robot, plan), lambda j: self._run_done(j, plan), client)
-            except Busy as e:
-                self.notify(client, "Send refused", str(e), error=True)
-                return None
-            self.reports = []
-            self.status = f"Running the plan on the robot at {self.robot_address}..."
-            self.refresh_run()
-            return job
-
     # --- sessions -------------------------------------------------------------------------------
 
     def save_session(self, name: str, client=None) -> Path | None:
@@ -496,7 +324,7 @@ class Studio:
 
     def load_session(self, name: str, client=None) -> bool:
         with self.lock:
-            if self._busy(client, "load a session"):
+            if self.refuse_if_busy(client, "load a session"):
                 return False
             if not name or name == NONE:
                 self.notify(client, "No session", "Pick a saved session first.", error=True)
@@ -508,7 +336,7 @@ class Studio:
                 return False
             self.world.reset(loaded.session.scene)
             sessions_io.apply(self.state, loaded)
-            self.reports = []
+            self.runs.reports = []
             self.frames.clear()
             self.status = f"Loaded session {name}."
             self.refresh()
@@ -541,8 +369,7 @@ class Studio:
         self.jobs.cancel()
         self.jobs.wait(10.0)
         self.world.close()
-        if self._sim_world is not None:
-            self._sim_world.close()
+        self.runs.close()
 
 
 def main(argv=None) -> int:
@@ -566,7 +393,8 @@ def main(argv=None) -> int:
             print(f"gsc-studio: cannot load the skill models: {e}\n(train them, point --models at them, or try --untrained)",
                   file=sys.stderr)
             return 2
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner: the studio prints its address below
+        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     studio = Studio(server, library, task=args.task, seed=args.seed, sessions_root=args.sessions)
     print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {args.task}, seed {args.seed}; Ctrl-C to stop)", flush=True)
     try:

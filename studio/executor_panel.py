@@ -43,12 +43,18 @@ RobotFactory = Callable[[str], RobotBackend]
 
 
 def franka_backend(address: str) -> RobotBackend:
-    """The Franka executor for the robot at `address` (franky)."""
+    """The Franka executor for the robot at `address` (franky; the calibration is the identity one)."""
     try:
         from gsc.execution.franka import FrankaExecutor
     except ImportError as e:
         raise ExecutionError(f"the Franka backend is not available here ({e})") from None
     return FrankaExecutor(address)
+
+
+def error_text(e: BaseException) -> str:
+    """An execution error in words, with what the operator can do about it when the executor says."""
+    recover = getattr(e, "recover", None)
+    return f"{e} (to recover: {recover})" if recover else str(e)
 
 
 def outcome_lines(reports: list[StepReport]) -> str:
@@ -74,37 +80,40 @@ class ExecutorPanel:
         with gui.add_folder("Robot", expand_by_default=False):
             self.address = gui.add_text("Robot address", "", hint="IP or host name of the Franka controller")
             self.connect = gui.add_button("Connect")
-            self.armed = gui.add_checkbox("Armed", False, disabled=True)
+            self.armed = gui.add_checkbox("Armed", False, disabled=True, hint="An arming lasts one run")
+            self.robot_speed = gui.add_slider("Robot speed factor", 0.05, 1.0, 0.05, 0.2)
             self.send = gui.add_button("Send to robot", color="orange", disabled=True)
             self.stop_robot = gui.add_button("Stop robot", color="red", disabled=True)
             self.robot_status = gui.add_markdown("*Not connected.*")
 
-        self.simulate.on_click(on(lambda e: studio.simulate(e.client)))
-        self.stop.on_click(on(lambda e: studio.stop_run()))
-        self.speed.on_update(on(lambda e: setattr(studio, "sim_speed", float(self.speed.value))))
-        self.back.on_click(on(lambda e: studio.back_to_start(e.client)))
-        self.connect.on_click(on(lambda e: studio.connect_robot(self.address.value, e.client)))
-        self.armed.on_update(on(lambda e: studio.arm_robot(bool(self.armed.value), e.client)))
-        self.send.on_click(on(lambda e: studio.request_send(e.client)))
-        self.stop_robot.on_click(on(lambda e: studio.stop_run()))
+        runs = studio.runs
+        self.simulate.on_click(on(lambda e: runs.simulate(e.client)))
+        self.stop.on_click(on(lambda e: runs.stop()))
+        self.speed.on_update(on(lambda e: setattr(runs, "sim_speed", float(self.speed.value))))
+        self.back.on_click(on(lambda e: runs.back_to_start(e.client)))
+        self.connect.on_click(on(lambda e: runs.connect(self.address.value, e.client)))
+        self.armed.on_update(on(lambda e: runs.arm(bool(self.armed.value), e.client)))
+        self.send.on_click(on(lambda e: runs.request_send(e.client)))
+        self.stop_robot.on_click(on(lambda e: runs.stop()))
 
     def refresh(self) -> None:
-        studio = self.studio
+        studio, runs = self.studio, self.studio.runs
         running = studio.jobs.busy
         self.stop.disabled = running != "simulation"
         self.stop_robot.disabled = running != "robot run"
         self.simulate.disabled = running is not None
         self.back.disabled = studio.state.start_scene is None or running is not None
-        self.outcome.content = outcome_lines(studio.reports)
-        robot = studio.robot
+        self.outcome.content = outcome_lines(runs.reports)
+        robot = runs.robot
         self.armed.disabled = robot is None
-        if self.armed.value != studio.robot_armed:
-            self.armed.value = studio.robot_armed
-        self.send.disabled = robot is None or not studio.robot_armed or running is not None
+        if self.armed.value != runs.robot_armed:
+            self.armed.value = runs.robot_armed
+        self.send.disabled = robot is None or not runs.robot_armed or running is not None
         if robot is None:
             self.robot_status.content = "*Not connected.*"
         else:
-            self.robot_status.content = f"Connected to **{studio.robot_address}**, " + ("**armed**." if studio.robot_armed else "not armed.")
+            head = f"Connected to **{runs.robot_address}**, " + ("**armed**." if runs.robot_armed else "not armed.")
+            self.robot_status.content = "\n\n".join([head, *(f"`{line}`" for line in runs.robot_log[-4:])])
 
     def confirm(self, client, on_confirm: Callable[[object], None]) -> None:
         """Ask this browser to confirm sending the plan to the robot (a dialog with Confirm / Cancel)."""
@@ -112,7 +121,7 @@ class ExecutorPanel:
             return
         with client.gui.add_modal("Send the plan to the robot?") as modal:
             client.gui.add_markdown(
-                f"The arm at **{self.studio.robot_address}** will execute the chosen plan "
+                f"The arm at **{self.studio.runs.robot_address}** will execute the chosen plan "
                 f"({len(self.studio.state.plan.skeleton) if self.studio.state.plan else 0} steps). Keep the workspace clear "
                 "and a hand on the emergency stop."
             )

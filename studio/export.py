@@ -17,8 +17,8 @@ from studio.chain import chain_frame
 from studio.chain_view import ChainView
 from studio.scene_view import SceneView
 
-CAMERA_POSITION = (1.55, -1.15, 1.05)
-CAMERA_LOOK_AT = (0.45, 0.0, 0.1)
+CAMERA_POSITION = (1.25, -1.05, 0.95)
+CAMERA_LOOK_AT = (0.30, 0.12, 0.05)
 
 
 def set_camera(server: viser.ViserServer) -> None:

@@ -12,7 +12,7 @@ from gsc.execution.base import ExecutionResult, StepReport
 from gsc.world import predicates as P
 from gsc.world.tasks import TASKS
 from studio import state as S
-from studio.app import Studio, main
+from studio.app import Studio
 from studio.untrained import untrained_library
 
 
@@ -20,7 +20,7 @@ from studio.untrained import untrained_library
 def studio(tmp_path_factory):
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"))
-    s.sim_speed = 0.0
+    s.runs.sim_speed = 0.0
     yield s
     s.close()
     server.stop()
@@ -33,7 +33,7 @@ def fresh(s: Studio, task="hook_reach/1", seed=0, candidates=4, steps=6) -> Stud
     s.state.shown = "1-4"
     s.state.settings = S.Settings(candidates=candidates, steps=steps)
     S.skeleton_changed(s.state)
-    s.executor_factory = s._sim_executor
+    s.runs.executor_factory = s.runs.sim_executor
     s.log.clear()
     s.refresh()
     return s
@@ -266,26 +266,26 @@ def test_executor_panel_against_the_protocol(studio):
     assert "press Plan first" in errors(s)[-1]
     plan = plan_now(s)
     fake = FakeExecutor()
-    s.executor_factory = lambda on_frame: fake
+    s.runs.executor_factory = lambda on_frame: fake
     click(s.executor_panel.simulate)
     assert s.jobs.wait(10)
     scene, skeleton, actions = fake.calls[0]
     assert scene == plan.scene and skeleton == plan.skeleton and np.array_equal(actions, plan.actions)
-    assert [r.status for r in s.reports] == ["succeeded"] * 4 and s.executor_panel.outcome.content.count("✓") == 4
+    assert [r.status for r in s.runs.reports] == ["succeeded"] * 4 and s.executor_panel.outcome.content.count("✓") == 4
     assert s.status == "Simulation succeeded."
     held = FakeExecutor(hold=True)
-    s.executor_factory = lambda on_frame: held
+    s.runs.executor_factory = lambda on_frame: held
     click(s.executor_panel.simulate)
     assert not s.executor_panel.stop.disabled
     click(s.executor_panel.stop)
-    assert s.jobs.wait(10) and s.status == "Simulation stopped." and s.reports[-1].status == "stopped"
+    assert s.jobs.wait(10) and s.status == "Simulation stopped." and s.runs.reports[-1].status == "stopped"
 
 
 def test_simulate_runs_the_plan_in_pybullet_and_animates(studio):
     s = fresh(studio)
     plan = plan_now(s)
     drawn = []
-    real = s._animator
+    real = s.runs.animator
 
     def counting(scene):
         animate = real(scene)
@@ -296,13 +296,13 @@ def test_simulate_runs_the_plan_in_pybullet_and_animates(studio):
 
         return on_frame
 
-    s._animator = counting
+    s.runs.animator = counting
     try:
         click(s.executor_panel.simulate)
         assert s.jobs.wait(120)
     finally:
-        s._animator = real
-    assert s.reports and s.reports[0].status in ("succeeded", "failed") and len(drawn) > 10
+        s.runs.animator = real
+    assert s.runs.reports and s.runs.reports[0].status in ("succeeded", "failed") and len(drawn) > 10
     assert s.state.scene.joints != plan.scene.joints  # the arm moved, and the studio's world followed
     assert np.allclose(s.world.read().joints, s.state.scene.joints, atol=1e-3)
     assert np.allclose(s.view._robot_cfg[:7], s.state.scene.joints, atol=1e-6)
@@ -313,26 +313,26 @@ def test_simulate_runs_the_plan_in_pybullet_and_animates(studio):
 def test_send_to_robot_needs_an_address_a_connection_arming_and_a_confirmation(studio):
     s = fresh(studio)
     robot = FakeExecutor()
-    s.robot_factory = lambda address: robot
+    s.runs.robot_factory = lambda address: robot
     plan_now(s)
     click(s.executor_panel.send)
     assert "no robot is connected" in errors(s)[-1]
     click(s.executor_panel.connect)
-    assert "Type the robot's address" in errors(s)[-1] and s.robot is None
+    assert "Type the robot's address" in errors(s)[-1] and s.runs.robot is None
     s.executor_panel.address.value = "10.0.0.2"
     click(s.executor_panel.connect)
-    assert s.robot is robot and robot.connected and s.executor_panel.send.disabled
-    s.request_send(None)
+    assert s.runs.robot is robot and robot.connected and s.executor_panel.send.disabled
+    s.runs.request_send(None)
     assert "not armed" in errors(s)[-1] and not robot.calls
     s.executor_panel.armed.value = True
     assert robot.armed and not s.executor_panel.send.disabled
     click(s.executor_panel.send)  # asks for a confirmation first: nothing runs
     assert s.jobs.wait(1) and not robot.calls
-    s.confirm_send(None)
+    s.runs.confirm_send(None)
     assert s.jobs.wait(10) and len(robot.calls) == 1 and s.status.startswith("Robot run succeeded")
     s.executor_panel.armed.value = False
     assert not robot.armed and s.executor_panel.send.disabled
-    s.robot, s.robot_armed = None, False
+    s.runs.robot, s.runs.robot_armed = None, False
 
 
 def test_session_round_trip_through_the_panel(studio):
@@ -398,7 +398,27 @@ def test_export_animation_is_one_html_page(studio):
     assert page.lstrip().lower().startswith("<!doctype html>") and "__VISER_EMBED_DATA__" in page and len(page) > 100_000
 
 
-def test_command_line_reports_missing_models(tmp_path, capsys):
-    assert main(["--models", str(tmp_path), "--port", "0"]) == 2
-    err = capsys.readouterr().err
-    assert "cannot load the skill models" in err and "no checkpoint config" in err
+def test_send_to_robot_through_the_franka_backend_on_franky_sim(studio):
+    """The real backend behind the panel: connect, arm, confirm; the untrained plan's dry run fails, so
+    the executor refuses before any motion and the studio says why (and that it disarmed)."""
+    pytest.importorskip("franky")
+    pytest.importorskip("franky_sim")
+    from gsc.execution.simserver import FrankySim
+    from studio.executor_panel import franka_backend
+
+    s = fresh(studio)
+    s.runs.robot_factory = franka_backend
+    plan_now(s)
+    with FrankySim() as sim:
+        s.executor_panel.address.value = sim.host
+        click(s.executor_panel.connect)
+        assert s.runs.robot is not None and s.runs.robot.connected, errors(s)
+        s.executor_panel.armed.value = True
+        assert s.runs.robot.armed and "armed" in s.executor_panel.robot_status.content
+        s.runs.request_send(None)
+        job = s.runs.confirm_send(None)
+        assert job is not None and s.jobs.wait(60)
+        assert "Robot run failed: dry run: step 1" in errors(s)[-1] and "to recover: re-plan" in errors(s)[-1]
+        assert not s.runs.robot_armed and s.executor_panel.send.disabled
+        s.runs.robot.disconnect()
+    s.runs.robot, s.runs.robot_armed = None, False

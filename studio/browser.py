@@ -1,0 +1,89 @@
+"""Headless Chromium for the studio (Debian's chromium + PyPI playwright): the end-to-end test and
+the README's screenshots use the same browser, the same flags and the same blank-canvas check.
+
+SwiftShader renders WebGL in software, so the 3D canvas shows in screenshots without a GPU.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import time
+
+import numpy as np
+
+CHROMIUM = os.environ.get("GSC_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = (
+    "--no-sandbox", "--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic",
+)
+VIEWPORT = {"width": 1280, "height": 800}  # screenshots
+SMALL = {"width": 760, "height": 560}  # tests: software rendering costs CPU in proportion to the pixels
+
+
+def available() -> str | None:
+    """Why a browser cannot run here, or None when it can."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright is not installed"
+    if not os.path.exists(CHROMIUM):
+        return f"no chromium at {CHROMIUM} (apt-get install -y chromium)"
+    return None
+
+
+@contextlib.contextmanager
+def chromium():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=list(ARGS))
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+def open_studio(browser, url: str, timeout_s: float = 120.0, viewport=VIEWPORT):
+    """A page on the studio, once its panel is up (the Plan button shows)."""
+    page = browser.new_page(viewport=viewport)
+    page.goto(url)
+    page.get_by_role("button", name="Plan").wait_for(timeout=timeout_s * 1000)
+    return page
+
+
+def dismiss_notifications(page) -> None:
+    """Close the notifications (viser warns about software WebGL) so they do not cover the scene."""
+    for button in page.locator(".mantine-Notification-closeButton").all():
+        with contextlib.suppress(Exception):
+            button.click(timeout=2000)
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick `option` in the dropdown labelled `label`."""
+    page.get_by_label(label).first.click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def wait_for(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise TimeoutError(f"waited {timeout_s:.0f} s for {what}")
+
+
+def canvas_png(page) -> bytes:
+    return page.locator("canvas").first.screenshot()
+
+
+def blankness(png: bytes) -> float:
+    """The share of the canvas in its most common colour: 1.0 for a blank canvas."""
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3) // 8  # coarse bins
+    _, counts = np.unique(pixels, axis=0, return_counts=True)
+    return float(counts.max() / counts.sum())

@@ -1,0 +1,235 @@
+"""Running the chosen plan: Simulate in PyBullet (animated in the browser) and Send to robot.
+
+`Runs` belongs to a `Studio` and does for the Run tab what the studio does for the others: its
+methods take the studio's lock, start background jobs (one at a time, through the studio's `Jobs`)
+and redraw. Both backends are `gsc.execution` executors; the simulation runs in a world of its own,
+so the studio's world (the scene being edited) is only touched once the run is over.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from gsc.execution.base import StepReport
+from gsc.planning.planner import PlanningError
+from gsc.world.sim import DT, TableWorld
+
+from studio import state as S
+from studio.executor_panel import RobotFactory, error_text, franka_backend
+from studio.worker import Busy, Job
+
+if TYPE_CHECKING:
+    from studio.app import Studio
+
+SIM_DRAW_HZ = 30.0
+
+ExecutorFactory = Callable[[Callable[[TableWorld], None]], object]  # on_frame -> an Executor
+
+
+class Runs:
+    def __init__(self, studio: "Studio", executor_factory: ExecutorFactory | None = None,
+                 robot_factory: RobotFactory = franka_backend):
+        self.studio = studio
+        self._sim_world: TableWorld | None = None
+        self.executor_factory = executor_factory or self.sim_executor
+        self.robot_factory = robot_factory
+        self.robot, self.robot_address, self.robot_armed = None, "", False
+        self.robot_log: list[str] = []
+        self._pending_send = False
+        self.reports: list[StepReport] = []  # of the last run, one per step (the latest report of each)
+        self.sim_speed = 1.0  # x real time; 0: as fast as the simulation runs
+
+    def sim_executor(self, on_frame):
+        from gsc.execution.sim import SimExecutor
+
+        if self._sim_world is None:
+            self._sim_world = TableWorld()
+        return SimExecutor(world=self._sim_world, on_frame=on_frame, frame_every=8)
+
+    def refresh(self) -> None:
+        st = self.studio
+        with st.lock, st.quiet:
+            st.executor_panel.refresh()
+            st.plan_bar.refresh()
+
+    # --- simulation -----------------------------------------------------------------------------
+
+    def simulate(self, client=None) -> Job | None:
+        st = self.studio
+        with st.lock:
+            try:
+                plan = S.chosen(st.state)
+            except PlanningError as e:
+                st.notify(client, "Cannot simulate", str(e), error=True)
+                return None
+            try:
+                job = st.jobs.start("simulation", lambda j: self._run(j, self.executor_factory(self.animator(plan.scene)), plan),
+                                    lambda j: self._done(j, plan), client)
+            except Busy as e:
+                st.notify(client, "Simulation refused", str(e), error=True)
+                return None
+            self.reports = []
+            st.view.draw(plan.scene)
+            st.status = "Simulating the chosen plan..."
+            self.refresh()
+            return job
+
+    def _run(self, job: Job, executor, plan):
+        return executor.run(plan.scene, plan.skeleton, plan.actions, progress=self._on_report, stop=job.cancel)
+
+    def animator(self, scene) -> Callable[[TableWorld], None]:
+        """on_frame for the simulation: the robot and objects drawn from the world, paced to real time x speed."""
+        st, names = self.studio, scene.names
+        clock = {"t0": None, "steps0": 0, "drawn": 0.0}
+
+        def on_frame(world: TableWorld) -> None:
+            now = time.perf_counter()
+            if clock["t0"] is None:
+                clock["t0"], clock["steps0"] = now, world.steps
+            if self.sim_speed > 0:
+                ahead = (world.steps - clock["steps0"]) * DT / self.sim_speed - (now - clock["t0"])
+                if ahead > 0:
+                    time.sleep(min(ahead, 0.5))
+            if now - clock["drawn"] < 1.0 / SIM_DRAW_HZ:
+                return
+            clock["drawn"] = now
+            with st.lock, st.server.atomic():
+                st.view.set_robot(world.robot.joints(), world.robot.width())
+                for name in names:
+                    st.view.set_pose(name, world.pose(name))
+
+        return on_frame
+
+    def _on_report(self, report: StepReport) -> None:
+        with self.studio.lock:
+            self.reports = [r for r in self.reports if r.index != report.index] + [report]
+            self.refresh()
+
+    def _done(self, job: Job, plan) -> None:
+        st = self.studio
+        with st.lock:
+            what = "Simulation" if job.name == "simulation" else "Robot run"
+            result = job.result
+            if job.name == "robot run" and self.robot is not None:
+                self.robot_armed = bool(getattr(self.robot, "armed", False))  # the Franka executor disarms after a run
+            if job.error is not None:
+                st.status = f"{what} failed: {error_text(job.error)}"
+                st.notify(job.client, f"{what} failed", error_text(job.error), error=True)
+            elif result is not None:
+                if result.scene is not None and job.name == "simulation":
+                    st.state.start_scene = plan.scene
+                    st.state.scene = result.scene
+                    st.world.reset(result.scene)
+                bad = result.first_failure
+                done = "stopped" if result.stopped else ("succeeded" if result.success else f"failed at step {bad.index + 1}: {bad.reason}")
+                st.status = f"{what} {done}."
+                st.notify(job.client, f"{what} {'done' if result.success else 'ended'}", st.status, error=not result.success)
+            st.refresh()
+
+    def stop(self) -> None:
+        st = self.studio
+        busy = st.jobs.busy
+        if busy in ("simulation", "robot run"):
+            st.jobs.cancel()
+        if self.robot is not None and busy == "robot run":
+            try:
+                self.robot.stop()
+            except Exception as e:
+                st.notify(None, "Robot stop", error_text(e), error=True)
+
+    def back_to_start(self, client=None) -> None:
+        st = self.studio
+        with st.lock:
+            if st.refuse_if_busy(client, "reset the scene") or st.state.start_scene is None:
+                return
+            st.state.scene, st.state.start_scene = st.state.start_scene, None
+            st.world.reset(st.state.scene)
+            self.reports = []
+            st.refresh()
+
+    # --- the robot ------------------------------------------------------------------------------
+
+    def connect(self, address: str, client=None) -> None:
+        st = self.studio
+        with st.lock:
+            if st.refuse_if_busy(client, "connect to the robot"):
+                return
+            address = address.strip()
+            if not address:
+                st.notify(client, "No robot address", "Type the robot's address first.", error=True)
+                return
+            try:
+                backend = self.robot_factory(address)
+                if hasattr(backend, "on_log"):
+                    backend.on_log = self._robot_says
+                backend.connect()
+            except Exception as e:
+                self.robot = None
+                st.notify(client, "Robot not connected", error_text(e), error=True)
+                return self.refresh()
+            self.robot, self.robot_address, self.robot_armed = backend, address, False
+            st.notify(client, "Robot connected", f"{address}: arm it to enable Send to robot.")
+            self.refresh()
+
+    def arm(self, on: bool, client=None) -> None:
+        with self.studio.lock:
+            if self.robot is None:
+                self.robot_armed = False
+                return self.refresh()
+            try:
+                self.robot.arm() if on else self.robot.disarm()
+                self.robot_armed = on
+            except Exception as e:
+                self.robot_armed = False
+                self.studio.notify(client, "Robot", error_text(e), error=True)
+            self.refresh()
+
+    def _robot_says(self, line: str) -> None:
+        with self.studio.lock:
+            self.robot_log = [*self.robot_log[-19:], line]
+            self.refresh()
+
+    def request_send(self, client=None) -> None:
+        """Send to robot: checked here, then confirmed in a dialog (`confirm_send`)."""
+        st = self.studio
+        with st.lock:
+            why = None
+            if st.state.plan is None:
+                why = "there is no plan yet: press Plan first"
+            elif self.robot is None:
+                why = "no robot is connected"
+            elif not self.robot_armed:
+                why = "the robot is not armed"
+            elif st.jobs.busy:
+                why = f"{st.jobs.busy} is running"
+            if why:
+                st.notify(client, "Cannot send to the robot", why, error=True)
+                return
+            self._pending_send = True
+            st.executor_panel.confirm(client, self.confirm_send)
+
+    def confirm_send(self, client=None) -> Job | None:
+        st = self.studio
+        with st.lock:
+            if not self._pending_send or self.robot is None or not self.robot_armed:
+                return None
+            self._pending_send = False
+            plan, robot = S.chosen(st.state), self.robot
+            if hasattr(robot, "speed"):
+                robot.speed = float(st.executor_panel.robot_speed.value)
+            try:
+                job = st.jobs.start("robot run", lambda j: self._run(j, robot, plan), lambda j: self._done(j, plan), client)
+            except Busy as e:
+                st.notify(client, "Send refused", str(e), error=True)
+                return None
+            self.reports = []
+            st.status = f"Running the plan on the robot at {self.robot_address}..."
+            self.refresh()
+            return job
+
+    def close(self) -> None:
+        if self._sim_world is not None:
+            self._sim_world.close()
+            self._sim_world = None

@@ -1,0 +1,90 @@
+"""The studio in headless Chromium (software WebGL): the end-to-end flow a person goes through, several
+browsers on one state, and a browser that leaves mid-plan."""
+
+import os
+
+import pytest
+import viser
+
+from studio import browser as B
+from studio.app import Studio
+from studio.untrained import untrained_library
+
+why = B.available()
+pytestmark = pytest.mark.skipif(why is not None, reason=why or "")
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory):
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"))
+    s.update_settings(candidates=8)
+    s.runs.sim_speed = 4.0
+    yield s
+    s.close()
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with B.chromium() as b:
+        yield b
+
+
+def url(s: Studio) -> str:
+    return f"http://127.0.0.1:{s.server.get_port()}"
+
+
+def test_end_to_end_plan_scrub_simulate_screenshot(studio, browser, tmp_path):
+    s = studio
+    page = B.open_studio(browser, url(s), viewport=B.SMALL)
+    B.choose(page, "Task", "hook_reach/2")
+    B.wait_for(lambda: s.state.task == "hook_reach/2", 30, "the task to change")
+    page.get_by_role("button", name="Plan").click()
+    page.get_by_text("Plan ready").first.wait_for(timeout=60_000)
+    assert s.state.plan is not None and len(s.state.trace.frames) == s.state.settings.steps + 1
+    page.get_by_role("tab", name="Player").click()
+    timeline = page.get_by_role("slider").first
+    timeline.focus()
+    timeline.press("Home")  # scrub to the noisiest step
+    B.wait_for(lambda: s.state.step == 0, 20, "the player to scrub to step 0")
+    for _ in range(3):
+        timeline.press("ArrowRight")
+    B.wait_for(lambda: s.state.step == 3, 20, "the player to step forward")
+    page.get_by_role("tab", name="Run").click()
+    page.get_by_role("button", name="Simulate").click()
+    B.wait_for(lambda: s.status.startswith("Simulation ") and s.jobs.busy is None and s.runs.reports, 120, "the simulation")
+    page.get_by_text(f"{s.runs.reports[0].step} {s.runs.reports[0].status}").first.wait_for(timeout=20_000)  # the outcome shows
+    B.dismiss_notifications(page)
+    page.wait_for_timeout(1500)
+    out = os.environ.get("GSC_SCREENSHOTS") or str(tmp_path)
+    page.screenshot(path=os.path.join(out, "e2e.png"))
+    assert B.blankness(B.canvas_png(page)) < 0.9  # the 3D canvas shows the scene, not one flat colour
+    page.close()
+
+
+def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser):
+    s = studio
+    assert s.jobs.wait(60)
+    a = B.open_studio(browser, url(s), viewport=B.SMALL)
+    b = B.open_studio(browser, url(s), viewport=B.SMALL)
+    B.choose(a, "Task", "constrained_packing/1")
+    B.wait_for(lambda: s.state.task == "constrained_packing/1", 60, "the task to change")
+    B.wait_for(lambda: b.get_by_label("Task").first.input_value() == "constrained_packing/1", 60, "the second browser to follow")
+    s.update_settings(sampler="ancestral", steps=1024, candidates=32)  # long enough to leave in the middle
+    a.get_by_role("button", name="Plan").click()
+    B.wait_for(lambda: s.jobs.busy == "planning" and len(s.state.trace.frames) > 2, 60, "planning to start")
+    b.get_by_role("button", name="Plan").click()
+    b.get_by_text("planning is already running").first.wait_for(timeout=60_000)  # refused, with a message
+    a.close()  # the browser that asked leaves mid-plan
+    seen = len(s.state.trace.frames)
+    B.wait_for(lambda: len(s.state.trace.frames) > seen + 5, 60, "sampling to go on without its browser")
+    assert s.jobs.busy == "planning"
+    b.get_by_role("button", name="Cancel").click()  # the other browser can still cancel it ...
+    B.wait_for(lambda: s.jobs.busy is None, 60, "the plan to stop")
+    assert s.status == "Planning cancelled." and s.log[-1][0] == "Planning cancelled"  # (told to a browser that left)
+    s.update_settings(sampler="fast", steps=10, candidates=4)
+    b.get_by_role("button", name="Plan").click()  # ... and plan again: the server is undisturbed
+    b.get_by_text("Plan ready").first.wait_for(timeout=60_000)
+    assert s.state.plan is not None and len(s.state.trace.frames) == 11
+    b.close()
