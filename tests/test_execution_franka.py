@@ -25,6 +25,7 @@ franky = pytest.importorskip("franky")
 pytest.importorskip("franky_sim")
 
 from gsc.execution.franka import FrankaExecutor  # noqa: E402
+from gsc.execution.sim import heuristic_actions  # noqa: E402
 from gsc.execution.simserver import FrankySim  # noqa: E402
 
 F_T_EE_FR3 = Pose.make((0.0, 0.0, 0.1034), from_yaw(-math.pi / 4))  # franky-sim's (and Desk's) Franka Hand
@@ -42,13 +43,19 @@ PICK_PLACE = parse(["pick(red_box)", "place(red_box, table)"])
 
 @pytest.fixture(scope="module")
 def plan(world):
-    """Heuristic actions for pick(red_box), place(red_box, table), each from the scene the last leaves."""
-    actions, scene = [], SCENE
-    for step in PICK_PLACE:
-        prim = PRIMITIVES[step.primitive]
-        actions.append(prim.heuristic(scene, step.args, np.random.default_rng(0)))
-        scene = prim.execute(world, scene, step.args, actions[-1]).scene
-    return np.array(actions)
+    return heuristic_actions(world, SCENE, PICK_PLACE)
+
+
+def when(condition, then, delay: float) -> None:
+    """On a thread: wait until `condition()`, wait `delay` seconds more, then call `then()`."""
+
+    def wait():
+        while not condition():
+            time.sleep(0.002)
+        time.sleep(delay)
+        then()
+
+    threading.Thread(target=wait, daemon=True).start()
 
 
 @pytest.fixture(scope="module")
@@ -119,17 +126,11 @@ def test_stop_halts_the_arm_mid_motion(sim, world, plan):
     ex = FrankaExecutor(sim.host, CALIBRATION, speed=0.3, world=world)
     ex.connect()
     try:
-        def stop_during_the_approach():
-            while len(ex.moves) < 1:
-                time.sleep(0.005)
-            time.sleep(0.3)
-            ex.stop()
-
         ex.arm()
-        threading.Thread(target=stop_during_the_approach, daemon=True).start()
+        when(lambda: len(ex.moves) >= 1, ex.stop, 0.3)  # during the approach
         result = ex.run(SCENE, PICK_PLACE, plan)
         assert result.stopped and not result.success
-        assert [r.status for r in result.reports] == ["stopped"] and "approach" in result.reports[0].reason
+        assert [r.status for r in result.reports] == ["stopped"] and "approach move" in result.reports[0].reason
         assert len(ex.moves) == 1 and ex.grips[0].action == "open" and len(ex.grips) == 1  # nothing sent after Stop
         stop = ex.last_stop
         assert stop is not None and stop.preempted - stop.requested < 0.1 and stop.latency < 1.0
@@ -148,21 +149,32 @@ def test_stop_halts_the_arm_mid_motion(sim, world, plan):
         ex.disconnect()
 
 
+def test_stop_during_a_gripper_command(fresh_sim, world, plan):
+    ex = FrankaExecutor(fresh_sim.host, CALIBRATION, speed=1.0, world=world)
+    ex.connect()
+    try:
+        ex.arm()
+        when(lambda: len(ex.moves) == 2 and ex._gripping, ex.stop, 0.1)  # during the grasp
+        result = ex.run(SCENE, PICK_PLACE, plan)
+        assert result.stopped and "the gripper grasp" in result.reports[-1].reason
+        assert [g.action for g in ex.grips] == ["open"] and len(ex.moves) == 2  # the grasp never completed
+        assert 0.056 < ex.gripper_width() < 0.078  # the fingers stopped part-way, and the gripper still reports
+        assert result.reports[-1].scene.held is None  # an interrupted step leaves the objects as they were
+        # franky-sim never answers the grasp it stopped (a real gripper reports it aborted): the executor
+        # notices, and wants a new connection before it moves anything again
+        with pytest.raises(ConnectionLost, match="never answered"):
+            ex.arm()
+    finally:
+        ex.disconnect()
+
+
 def test_a_killed_simulator_is_reported_within_5_s(fresh_sim, world, plan):
     ex = FrankaExecutor(fresh_sim.host, CALIBRATION, speed=0.3, world=world)
     ex.connect()
     killed = []
-
-    def kill_during_the_approach():
-        while len(ex.moves) < 1:
-            time.sleep(0.005)
-        time.sleep(0.2)
-        fresh_sim.kill()
-        killed.append(time.monotonic())
-
     reports = []
     ex.arm()
-    threading.Thread(target=kill_during_the_approach, daemon=True).start()
+    when(lambda: len(ex.moves) >= 1, lambda: (fresh_sim.kill(), killed.append(time.monotonic())), 0.2)
     with pytest.raises(ConnectionLost, match="lost the connection") as info:
         ex.run(SCENE, PICK_PLACE, plan, progress=reports.append)
     reported = time.monotonic() - killed[0]
@@ -179,16 +191,8 @@ def test_a_frozen_robot_is_reported_within_5_s(fresh_sim, world, plan):
     ex = FrankaExecutor(fresh_sim.host, CALIBRATION, speed=0.3, world=world)
     ex.connect()
     frozen = []
-
-    def freeze_during_the_approach():
-        while len(ex.moves) < 1:
-            time.sleep(0.005)
-        time.sleep(0.2)
-        fresh_sim.freeze()
-        frozen.append(time.monotonic())
-
     ex.arm()
-    threading.Thread(target=freeze_during_the_approach, daemon=True).start()
+    when(lambda: len(ex.moves) >= 1, lambda: (fresh_sim.freeze(), frozen.append(time.monotonic())), 0.2)
     with pytest.raises(ConnectionLost):
         ex.run(SCENE, PICK_PLACE, plan)
     assert time.monotonic() - frozen[0] < 5.0
@@ -258,3 +262,43 @@ def test_nobody_at_the_address_is_a_clear_error():
     with pytest.raises(ConnectionLost, match="127.3.2.1"):
         ex.connect()
     assert time.monotonic() - t0 < 5.0 and not ex.connected
+
+
+def test_a_robot_error_is_reported_with_a_recover_action(executor):
+    """franky-sim simulates no reflexes, but its gripper refuses a grasp wider than the hand: a real
+    CommandException through the protocol, which is what any robot-side refusal looks like to franky."""
+    from gsc.execution.base import RobotError
+
+    executor.arm()
+    with pytest.raises(RobotError, match="Command failed") as info:
+        executor._call(lambda: executor._gripper.grasp(0.2, 0.05, 20.0, 0.01, 0.01), "grasp", worker=executor._hand)
+    assert "Recover" in info.value.recover and not executor.armed and executor.connected
+    assert executor.recover() is True
+    executor.arm()
+    assert executor.armed
+
+
+def test_the_scene_after_each_step_is_perceived(sim, world, plan):
+    """The perception hook sees the world after every step: here a camera rendering of the predicted world."""
+    from gsc.perception import CameraCalibration, TagMap, perceive
+    from gsc.perception.render import SyntheticCamera
+
+    camera, tags = CameraCalibration.load(), TagMap.load()
+    seen = []
+    with SyntheticCamera(camera, tags) as synthetic:
+        def look(expected):
+            seen.append(expected)
+            return perceive(synthetic.render(expected.replace(joints=None)), camera, tags, expected)
+
+        ex = FrankaExecutor(sim.host, CALIBRATION, speed=1.0, world=world, perceive=look)
+        ex.connect()
+        try:
+            ex.arm()
+            result = ex.run(SCENE, PICK_PLACE[:1], plan[:1])
+        finally:
+            ex.disconnect()
+    assert result.success and len(seen) == 1
+    after = result.reports[0].scene
+    assert after.held == "red_box" and after.tool.distance(seen[0].tool)[0] < 1e-9  # robot state from the robot
+    d = np.linalg.norm(after.get("hook").pose.p - SCENE.get("hook").pose.p)
+    assert d < 0.005 and after.get("hook").pose != SCENE.get("hook").pose  # the hook as the camera saw it

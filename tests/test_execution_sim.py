@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 
 from gsc.execution.base import ExecutionError
-from gsc.execution.sim import SimExecutor
+from gsc.execution.sim import SimExecutor, heuristic_actions
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
-from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene, make_object, resting_pose
 from gsc.world.skeleton import parse
 
@@ -23,19 +22,8 @@ SCENE = Scene((at("red_box", 0.5, 0.1, 0.3), at("hook", 0.45, -0.25)))
 SKELETON = parse(["pick(red_box)", "place(red_box, table)"])
 
 
-def heuristic_plan(world, scene=SCENE, skeleton=SKELETON):
-    """Each step's heuristic action, computed from the scene the previous step leaves."""
-    actions = []
-    for step in skeleton:
-        prim = PRIMITIVES[step.primitive]
-        a = prim.heuristic(scene, step.args, np.random.default_rng(0))
-        actions.append(a)
-        scene = prim.execute(world, scene, step.args, a).scene
-    return np.array(actions)
-
-
 def test_runs_a_pick_and_place_with_progress_and_frames(world):
-    actions = heuristic_plan(world)
+    actions = heuristic_actions(world, SCENE, SKELETON)
     frames, reports = [], []
     ex = SimExecutor(world, on_frame=lambda w: frames.append(w.steps), frame_every=16)
     result = ex.run(SCENE, SKELETON, actions, progress=reports.append)
@@ -57,7 +45,7 @@ def test_a_failed_step_ends_the_run_with_its_reason(world):
 
 
 def test_stop_interrupts_the_motion(world):
-    actions = heuristic_plan(world)
+    actions = heuristic_actions(world, SCENE, SKELETON)
     stop = threading.Event()
     frames = []
 

@@ -68,6 +68,9 @@ RECOVER_HINT = "make sure the robot is clear, press Recover (automatic error rec
 RECONNECT_HINT = "check the cable, the robot's power and that FCI is enabled in Desk, then connect again"
 
 
+GRIPPER_GIVE_UP_S = 1.0  # after a gripper stop, how long the stopped command may take to return
+
+
 class _Timeout(Exception):
     pass
 
@@ -190,7 +193,8 @@ class Prepared:
         grips = sum(len(s.commands) - len(s.moves()) for s in self.scripts)
         failed = f"; {len(self.dry.failures)} step(s) fail in simulation (overridden)" if self.dry.failures else ""
         checks = "all inside the workspace" if self.safe else f"{len(self.violations)} outside the workspace"
-        return f"{len(self.scripts)} steps, {moves} moves and {grips} gripper commands, {checks}{failed}"
+        n = len(self.scripts)
+        return f"{n} step{'s' if n != 1 else ''}, {moves} moves and {grips} gripper commands, {checks}{failed}"
 
 
 class FrankaExecutor:
@@ -235,6 +239,8 @@ class FrankaExecutor:
         self._v_max = 1.7
         self._armed = False
         self._running = False
+        self._gripping = False  # a gripper command is in flight
+        self._gripper_wedged = False  # a stopped gripper command never returned: its connection is unusable
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.moves: list[MoveLog] = []  # of the last run
@@ -290,6 +296,7 @@ class FrankaExecutor:
                 self._drop_links()
                 raise
             self._robot, self._gripper = robot, gripper
+            self._gripper_wedged = False
             self._ee_to_tool = _pose(state.F_T_EE).inverse() * self.calibration.flange_to_tool
             self._say(f"connected to {self.host} (tool {np.round(self._ee_to_tool.position, 4).tolist()} m from the robot's end-effector frame)")
 
@@ -299,7 +306,12 @@ class FrankaExecutor:
             self._robot = self._gripper = None
             self._drop_links()
 
-    close = disconnect
+    def close(self) -> None:
+        """Disconnect, and close the dry-run world if the executor made it."""
+        self.disconnect()
+        if self._own_world and self._world is not None:
+            self._world.close()
+            self._world = None
 
     def _drop_links(self) -> None:
         """Let the worker threads drop the franky objects: a destructor that blocks then blocks them, not us."""
@@ -330,7 +342,7 @@ class FrankaExecutor:
         franky = _franky()
         if isinstance(e, franky.NetworkException) or (type(e) is RuntimeError and "Net" in str(e)):
             return self._lost(what, str(e))  # (a state read that timed out raises a bare RuntimeError("Net Exception"))
-        if isinstance(e, (franky.Exception, franky.ControlException, franky.CommandException, franky.GripperException)):
+        if isinstance(e, (franky.Exception, franky.GripperException)):  # control, command, invalid operation, ...
             self._armed = False
             return RobotError(f"the robot refused to {what}: {e}", recover=RECOVER_HINT)
         return e
@@ -343,6 +355,9 @@ class FrankaExecutor:
             raise ExecutionError("cannot arm: not connected", recover="connect first")
         if self._call(lambda: self._robot.has_errors, "read the robot's errors"):
             raise RobotError("cannot arm: the robot reports errors", recover=RECOVER_HINT)
+        if self._gripper_wedged:
+            raise ConnectionLost("cannot arm: the gripper never answered the command it was stopped in",
+                                 recover="disconnect and connect again")
         self._stop.clear()
         self._armed = True
         self._say(f"armed: the next run moves the robot at {self.host} (speed factor {self.speed:g})")
@@ -376,7 +391,7 @@ class FrankaExecutor:
     def _halt(self, requested: float) -> StopLog:
         franky = _franky()
         hand = self._gripper
-        if hand is not None:  # a gripper move in progress gives up too (on its own thread: it may be the one busy)
+        if hand is not None and self._gripping:  # the gripper gives up too (from here: its worker is the one busy)
             threading.Thread(target=lambda: _quiet(hand.stop), name="franky-gripper-stop", daemon=True).start()
         try:
             self._call(lambda: self._robot.move(franky.CartesianStopMotion(), asynchronous=True), "stop", timeout=1.0)
@@ -396,6 +411,19 @@ class FrankaExecutor:
         self.last_stop = StopLog(requested, preempted, standstill)
         self._say(f"stopped: standstill {standstill - requested:.2f} s after Stop" if math.isfinite(standstill) else "stopped (no standstill report)")
         return self.last_stop
+
+    def _let_go(self, box: concurrent.futures.Future) -> None:
+        """After a gripper stop the stopped command returns (aborted). If it does not (franky-sim never answers
+        a command it stopped), its worker is left to it, a fresh one reads the gripper's state, and no gripper
+        command is sent on that connection again: arming needs a new connection."""
+        try:
+            box.result(GRIPPER_GIVE_UP_S)
+        except concurrent.futures.TimeoutError:
+            self._hand = _Worker("franky-gripper")
+            self._gripper_wedged = True
+            self._say("the gripper did not answer the command it was stopped in: connect again before the next run")
+        except Exception:  # noqa: BLE001 - the stopped command's own complaint
+            pass
 
     def _speed_now(self) -> float:
         twist = self._call(lambda: self._robot.current_cartesian_state.velocity.end_effector_twist, "read the velocity")
@@ -464,7 +492,9 @@ class FrankaExecutor:
                 _report(progress, StepReport(i, step, "running", scene=result.scene))
                 try:
                     status, reason = self._send(i, prepared.scripts[i], stopping)
-                    after = self._observe(prepared.dry.outcomes[i].scene)
+                    # after a step that did not finish, where its objects are is unknown: without perception
+                    # the report keeps them where they were before it (the robot is always as measured)
+                    after = self._observe(prepared.dry.outcomes[i].scene if status == "succeeded" else result.scene)
                 except ExecutionError as e:
                     failed = StepReport(i, step, "failed", str(e), result.scene)
                     result.reports.append(failed)
@@ -486,9 +516,15 @@ class FrankaExecutor:
             self._armed = False  # an arming lasts one run
         return result
 
-    def _observe(self, predicted: Scene) -> Scene:
-        scene = self.measured(predicted)
-        return self.perceive(scene) if self.perceive is not None else scene
+    def _observe(self, believed: Scene) -> Scene:
+        scene = self.measured(believed)
+        if self.perceive is None:
+            return scene
+        try:
+            return self.perceive(scene)
+        except Exception as e:  # noqa: BLE001 - a world that cannot be seen is no world to go on in
+            raise ExecutionError(f"could not perceive the scene after the step: {e}",
+                                 recover="make the named objects visible to the camera, then re-plan") from None
 
     def _send(self, step: int, script: MotionScript, stopping: Callable[[], bool]) -> tuple[str, str]:
         for j, cmd in enumerate(script.commands):
@@ -515,14 +551,14 @@ class FrankaExecutor:
         dist, ang = before.distance(move.pose)
         deadline = time.monotonic() + 3.0 * (dist / (velocity * self._v_max) + ang / (velocity * 2.5)) + MOTION_MARGIN_S
         t0 = time.monotonic()
-        self._call(lambda: self._robot.move(motion, asynchronous=True), f"start move {j + 1} of step {step + 1}")
-        while not self._call(lambda: self._robot.join_motion(POLL_S), f"finish move {j + 1} of step {step + 1}"):
+        self._call(lambda: self._robot.move(motion, asynchronous=True), f"start command {j + 1} of step {step + 1}")
+        while not self._call(lambda: self._robot.join_motion(POLL_S), f"finish command {j + 1} of step {step + 1}"):
             if stopping():
                 self._halt(time.monotonic())
-                return "stopped", f"stopped by the operator during move {j + 1} ({move.phase})"
+                return "stopped", f"stopped by the operator during command {j + 1} (a {move.phase} move)"
             if time.monotonic() > deadline:
                 self._halt(time.monotonic())
-                raise RobotError(f"move {j + 1} of step {step + 1} did not finish within {deadline - t0:.0f} s", recover=RECOVER_HINT)
+                raise RobotError(f"command {j + 1} of step {step + 1} (a move) did not finish within {deadline - t0:.0f} s", recover=RECOVER_HINT)
         ee = self._ee_in_base()
         reached = self.calibration.to_world(ee * self._ee_to_tool)
         self.moves.append(MoveLog(step, j, move.phase, move.pose, reached, ee, time.monotonic() - t0))
@@ -540,20 +576,25 @@ class FrankaExecutor:
             job = lambda: hand.move(width, GRIPPER_SPEED)  # noqa: E731
         t0 = time.monotonic()
         deadline = t0 + MAX_WIDTH / GRIPPER_SPEED + MOTION_MARGIN_S
+        self._gripping = True
         box = self._hand.submit(job)
-        while True:
-            try:
-                ok = box.result(POLL_S)
-                break
-            except concurrent.futures.TimeoutError:
-                pass
-            except Exception as e:  # noqa: BLE001
-                raise self._translate(e, f"{cmd.action} the gripper") from None
-            if stopping():
-                self._halt(time.monotonic())
-                return "stopped", f"stopped by the operator during the gripper {cmd.action}"
-            if time.monotonic() > deadline:
-                raise self._lost(f"{cmd.action} the gripper", f"no answer within {deadline - t0:.0f} s")
+        try:
+            while True:
+                try:
+                    ok = box.result(POLL_S)
+                    break
+                except concurrent.futures.TimeoutError:
+                    pass
+                except Exception as e:  # noqa: BLE001
+                    raise self._translate(e, f"{cmd.action} the gripper") from None
+                if stopping():
+                    self._halt(time.monotonic())
+                    self._let_go(box)
+                    return "stopped", f"stopped by the operator during command {j + 1} (the gripper {cmd.action})"
+                if time.monotonic() > deadline:
+                    raise self._lost(f"{cmd.action} the gripper", f"no answer within {deadline - t0:.0f} s")
+        finally:
+            self._gripping = False
         measured = self.gripper_width()
         self.grips.append(GripperLog(step, j, cmd.action, width, measured, bool(ok), time.monotonic() - t0))
         if cmd.action == "grasp" and not ok:

@@ -120,3 +120,14 @@ class SimExecutor:
 def _report(progress: Progress | None, report: StepReport) -> None:
     if progress is not None:
         progress(report)
+
+
+def heuristic_actions(world: TableWorld, scene: Scene, skeleton: Sequence[Step], seed: int = 0) -> np.ndarray:
+    """Each step's heuristic action, from the scene the previous step leaves in simulation: a plan that
+    needs no model (for demonstrations and for testing the executors). (K, 4), normalised."""
+    actions = []
+    for step in skeleton:
+        prim = PRIMITIVES[step.primitive]
+        actions.append(prim.heuristic(scene, step.args, np.random.default_rng(seed)))
+        scene = prim.execute(world, scene, step.args, actions[-1]).scene
+    return np.array(actions)
