@@ -240,8 +240,13 @@ def _add_toy(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from gsc.execution.commands import add_execute
+    from gsc.perception.commands import add_perceive
+
     parser = argparse.ArgumentParser(prog="gsc", description="Generative Skill Chaining")
     sub = parser.add_subparsers(dest="cmd", required=True)
+    add_execute(sub)
+    add_perceive(sub)
     _add_world(sub)
     _add_collect(sub)
     _add_train(sub)
