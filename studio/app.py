@@ -112,6 +112,8 @@ class Studio:
         """Write the whole state into the panels and the scene."""
         with self.lock, self.quiet:
             self.view.draw(self.state.scene)
+            if self.state.scene.joints is None:  # a scene without joint angles: the arm as the world solved it
+                self.view.set_robot(self.world.robot.joints(), self.world.robot.width())
             for panel in (self.plan_bar, self.task_panel, self.params_panel, self.constraints_panel, self.player,
                           self.executor_panel, self.sessions_panel):
                 panel.refresh()
@@ -236,6 +238,8 @@ class Studio:
             return job
 
     def _plan_work(self, job: Job, trace: S.Trace, scene, skeleton, params, seed):
+        live_failed: list[Exception] = []
+
         def on_step(i: int, steps: int, frame) -> None:
             with self.lock:
                 if self.state.trace is not trace:
@@ -243,7 +247,12 @@ class Studio:
                 trace.frames.append(frame)
                 self.plan_bar.set_progress((i + 1) / steps)
                 if self.player.follow.value and self.player.live_due():
-                    self.show_step(len(trace.frames) - 1)
+                    try:
+                        self.show_step(len(trace.frames) - 1)
+                    except Exception as e:  # a drawing failure must not end the plan; it is reported once
+                        if not live_failed:
+                            live_failed.append(e)
+                            self.notify(job.client, "Live view failed", f"{type(e).__name__}: {e}", error=True)
 
         return run_plan(scene, skeleton, params, seed, self.library, on_step, job)
 
@@ -290,7 +299,7 @@ class Studio:
         shown = tuple(S.shown_candidates(self.state))
         frame = self.frames.get(trace, self.state.step, shown)
         with self.server.atomic():
-            self.chain_view.draw(frame, trace.spec.scene, (id(trace), shown))
+            self.chain_view.draw(frame, trace.spec.scene, (trace.serial, shown))
 
     def set_shown(self, text: str, client=None) -> None:
         with self.lock:

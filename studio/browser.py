@@ -47,8 +47,10 @@ def chromium():
 
 
 def open_studio(browser, url: str, timeout_s: float = 120.0, viewport=VIEWPORT):
-    """A page on the studio, once its panel is up (the Plan button shows)."""
+    """A page on the studio, once its panel is up (the Plan button shows). Actions wait up to `timeout_s`:
+    with two pages rendering in software on a busy machine, a click can take long to become possible."""
     page = browser.new_page(viewport=viewport)
+    page.set_default_timeout(timeout_s * 1000)
     page.goto(url)
     page.get_by_role("button", name="Plan").wait_for(timeout=timeout_s * 1000)
     return page

@@ -29,7 +29,7 @@ class FrameCache:
         self.size, self._frames = size, OrderedDict()
 
     def get(self, trace: S.Trace, step: int, shown: tuple[int, ...]) -> ChainFrame:
-        key = (id(trace), step, shown)
+        key = (trace.serial, step, shown)
         frame = self._frames.get(key)
         if frame is None:
             frame = chain_frame(trace.spec, trace.frames[step][list(shown)])

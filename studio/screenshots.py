@@ -76,8 +76,9 @@ def make(out: Path, task: str, seed: int, untrained: bool, models: str | None) -
 def _shot(page, path: Path) -> Path:
     from studio import browser as B
 
+    page.wait_for_timeout(1000)  # let the last notifications arrive, then close them
     B.dismiss_notifications(page)
-    page.wait_for_timeout(2000)
+    page.wait_for_timeout(1500)
     page.screenshot(path=str(path))
     if B.blankness(B.canvas_png(page)) >= 0.9:
         raise RuntimeError(f"{path}: the 3D canvas came out blank")

@@ -7,6 +7,7 @@ these functions (tested without a browser), then the panels redraw from the stat
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import typing
 from dataclasses import dataclass, field
@@ -46,6 +47,9 @@ class ConstraintEntry:
     error: str | None = None  # why it cannot be used, or None
 
 
+_TRACES = itertools.count()
+
+
 @dataclass
 class Trace:
     """What the player plays: denoised chains per sampler step (noise to clean), growing while sampling runs."""
@@ -54,6 +58,7 @@ class Trace:
     frames: list[np.ndarray]  # each (N, D), in sampler order; a finished plan's last frame is its clean result
     ranking: np.ndarray | None = None  # candidate indices best first, once the plan is ranked
     live: bool = True
+    serial: int = field(default_factory=lambda: next(_TRACES))  # names this trace for caches (ids get reused)
 
 
 @dataclass

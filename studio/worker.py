@@ -9,6 +9,7 @@ every sampler step's denoised chain (known parts applied) for the live player an
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -20,6 +21,9 @@ from gsc.models.library import SkillLibrary
 from gsc.planning.planner import Plan, PlanParams, plan
 from gsc.planning.problem import build
 from gsc.world.scene import Scene
+
+
+log = logging.getLogger(__name__)
 
 
 class Busy(RuntimeError):
@@ -73,6 +77,9 @@ class Jobs:
             job.working = False
             try:
                 done(job)
+            except Exception as e:
+                log.exception("studio job %r: reporting its end failed", name)
+                job.error = job.error or e
             finally:
                 with self._lock:
                     self.current = None

@@ -35,9 +35,17 @@ def url(s: Studio) -> str:
     return f"http://127.0.0.1:{s.server.get_port()}"
 
 
-def test_end_to_end_plan_scrub_simulate_screenshot(studio, browser, tmp_path):
+@pytest.fixture(scope="module")
+def page(studio, browser):
+    """The first browser's page (opened once: loading the studio in software WebGL takes a while)."""
+    p = B.open_studio(browser, url(studio), viewport=B.SMALL)
+    yield p
+    if not p.is_closed():
+        p.close()
+
+
+def test_end_to_end_plan_scrub_simulate_screenshot(studio, page, tmp_path):
     s = studio
-    page = B.open_studio(browser, url(s), viewport=B.SMALL)
     B.choose(page, "Task", "hook_reach/2")
     B.wait_for(lambda: s.state.task == "hook_reach/2", 30, "the task to change")
     page.get_by_role("button", name="Plan").click()
@@ -60,14 +68,13 @@ def test_end_to_end_plan_scrub_simulate_screenshot(studio, browser, tmp_path):
     out = os.environ.get("GSC_SCREENSHOTS") or str(tmp_path)
     page.screenshot(path=os.path.join(out, "e2e.png"))
     assert B.blankness(B.canvas_png(page)) < 0.9  # the 3D canvas shows the scene, not one flat colour
-    page.close()
 
 
-def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser):
+def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page):
     s = studio
     assert s.jobs.wait(60)
-    a = B.open_studio(browser, url(s), viewport=B.SMALL)
-    b = B.open_studio(browser, url(s), viewport=B.SMALL)
+    a, b = page, B.open_studio(browser, url(s), viewport=B.SMALL)
+    a.get_by_role("tab", name="Task").click()
     B.choose(a, "Task", "constrained_packing/1")
     B.wait_for(lambda: s.state.task == "constrained_packing/1", 60, "the task to change")
     B.wait_for(lambda: b.get_by_label("Task").first.input_value() == "constrained_packing/1", 60, "the second browser to follow")

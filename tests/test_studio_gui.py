@@ -128,7 +128,11 @@ def test_drag_release_moves_settles_or_reverts(studio):
     assert s.world.read().get("blue_box").pose.distance(settled.get("blue_box").pose)[0] < 1e-4
     release(s, "blue_box", 0.0, 0.05)
     assert "robot's base" in errors(s)[-1]
-    assert box.name == "blue_box"
+    s.task_panel.drag.value = False  # no handles: the objects hang under plain frames
+    assert not isinstance(s.view.handle("blue_box"), viser.TransformControlsHandle)
+    assert np.allclose(s.view.handle("blue_box").position, settled.get("blue_box").pose.position, atol=1e-6)
+    s.task_panel.drag.value = True
+    assert isinstance(s.view.handle("blue_box"), viser.TransformControlsHandle) and box.name == "blue_box"
 
 
 def test_parameters_panel_builds_the_plan_parameters(studio):
