@@ -65,3 +65,15 @@ def test_bad_data_gives_clear_errors(tmp_path):
         TransitionDataset.load(tmp_path, "pull")
     with pytest.raises(ValueError, match="unknown skill"):
         CollectConfig(skill="juggle")
+
+
+def test_the_dataset_is_the_recorded_prefix_whatever_ran_in_flight(tiny):
+    config, summary = tiny
+    data = TransitionDataset.load(config.out, "pick")
+    assert data.shards == summary["shards"] and len(data) == summary["transitions"]
+    extra = shard_path(config.directory, summary["shards"])  # a shard written past the prefix by a busy worker
+    extra.write_bytes(shard_path(config.directory, 0).read_bytes())
+    try:
+        assert TransitionDataset.load(config.out, "pick").digest() == data.digest()
+    finally:
+        extra.unlink()

@@ -83,19 +83,32 @@ class TransitionDataset:
 
     @staticmethod
     def load(root: str | Path, skill: str, successes: int | None = None) -> "TransitionDataset":
-        """Shards 0, 1, ... of `root/skill` in order, up to the first prefix with `successes`
-        successes (all contiguous shards when None)."""
+        """Shards 0, 1, ... of `root/skill` in order, up to the first prefix with `successes` successes.
+
+        Without `successes`: the prefix `gsc collect` recorded in summary.json (shards that were still
+        in flight when it stopped are kept on disk but are not part of the dataset, so the dataset does
+        not depend on the number of workers), or every contiguous shard when there is no summary.
+        """
         directory = Path(root) / skill
         if not directory.is_dir():
             raise DatasetError(f"no data for {skill!r} in {root} (run `gsc collect --skill {skill}` first)")
+        limit = None
+        summary = directory / "summary.json"
+        if successes is None and summary.exists():
+            try:
+                limit = int(json.loads(summary.read_text())["shards"])
+            except (ValueError, KeyError, TypeError) as e:
+                raise DatasetError(f"{summary}: unreadable collection summary ({e})") from None
         parts, total, k = [], 0, 0
-        while shard_path(directory, k).exists() and (successes is None or total < successes):
+        while shard_path(directory, k).exists() and (successes is None or total < successes) and (limit is None or k < limit):
             shard = _open(shard_path(directory, k))
             parts.append(shard)
             total += int(shard["success"].sum())
             k += 1
         if not parts:
             raise DatasetError(f"{directory} holds no shards")
+        if limit is not None and k < limit:
+            raise DatasetError(f"{directory}: summary.json lists {limit} shards, only {k} are contiguous on disk")
         if successes is not None and total < successes:
             raise DatasetError(f"{directory} holds {total} successes in {k} contiguous shards, fewer than {successes}")
         data = {f: np.concatenate([p[f] for p in parts]) for f in FIELDS}
