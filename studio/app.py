@@ -22,7 +22,7 @@ import viser
 
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import PlanningError
-from gsc.session import SessionError
+from gsc.session import SessionError, check_name
 from gsc.world.layout import SamplingError
 from gsc.world.sim import TableWorld
 from gsc.world.tasks import TASKS, sample_scene
@@ -157,6 +157,7 @@ class Studio:
                 edit(self.state)
             except (KeyError, IndexError) as e:
                 self.notify(client, "Skeleton", str(e).strip("'\""), error=True)
+                return self.refresh()
             self._problem_changed()
 
     def set_draggable(self, on: bool) -> None:
@@ -184,6 +185,8 @@ class Studio:
     # --- parameters and constraints -------------------------------------------------------------
 
     def update_settings(self, **changes) -> None:
+        """Set Parameters fields (a value of None, an emptied number box, changes nothing)."""
+        changes = {k: v for k, v in changes.items() if v is not None}
         with self.lock:
             st = self.state.settings
             if changes.get("per_link") and not st.per_link:
@@ -355,11 +358,16 @@ class Studio:
     def export_animation(self, name: str, client=None) -> Path | None:
         with self.lock:
             trace, shown = self.state.trace, S.shown_candidates(self.state)
+            name = name or sessions_io.default_name(self.state)
         if trace is None or not trace.frames:
             self.notify(client, "Nothing to export", "Plan first: the animation is the denoising trace.", error=True)
             return None
-        html = animation_html(trace, shown)
-        folder = self.sessions_root / (name or sessions_io.default_name(self.state))
+        try:
+            folder = self.sessions_root / check_name(name)
+        except SessionError as e:
+            self.notify(client, "Animation not exported", str(e), error=True)
+            return None
+        html = animation_html(trace, shown)  # outside the lock: a private server records it, the UI goes on
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / "denoising.html"
         path.write_text(html)

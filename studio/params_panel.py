@@ -27,6 +27,14 @@ REGION_COLOR = (120, 200, 120)
 AWAY_COLOR = (230, 110, 90)
 
 
+def number(handle, cast):
+    """A number handle's value, or None while its box is empty or holds no number."""
+    try:
+        return cast(handle.value)
+    except (TypeError, ValueError):
+        return None
+
+
 class ParamsPanel:
     def __init__(self, studio: "Studio"):
         self.studio = studio
@@ -44,14 +52,14 @@ class ParamsPanel:
         self.seed = gui.add_number("Sampler seed", st.seed, min=0, max=2**31 - 1, step=1)
         self._links_k: int | None = None
 
-        self.gamma.on_update(on(lambda e: studio.update_settings(gamma=float(self.gamma.value))))
+        self.gamma.on_update(on(lambda e: studio.update_settings(gamma=number(self.gamma, float))))
         self.per_link.on_update(on(lambda e: studio.update_settings(per_link=bool(self.per_link.value))))
-        self.alpha.on_update(on(lambda e: studio.update_settings(alpha=float(self.alpha.value))))
+        self.alpha.on_update(on(lambda e: studio.update_settings(alpha=number(self.alpha, float))))
         self.sampler.on_update(on(lambda e: studio.set_sampler(self.sampler.value)))
-        self.steps.on_update(on(lambda e: studio.update_settings(steps=int(self.steps.value))))
-        self.candidates.on_update(on(lambda e: studio.update_settings(candidates=int(self.candidates.value))))
-        self.corrector.on_update(on(lambda e: studio.update_settings(corrector=int(self.corrector.value))))
-        self.seed.on_update(on(lambda e: studio.update_settings(seed=int(self.seed.value))))
+        self.steps.on_update(on(lambda e: studio.update_settings(steps=number(self.steps, int))))
+        self.candidates.on_update(on(lambda e: studio.update_settings(candidates=number(self.candidates, int))))
+        self.corrector.on_update(on(lambda e: studio.update_settings(corrector=number(self.corrector, int))))
+        self.seed.on_update(on(lambda e: studio.update_settings(seed=number(self.seed, int))))
 
     def refresh(self) -> None:
         st = self.studio.state.settings

@@ -360,7 +360,13 @@ def shown_candidates(state: StudioState) -> list[int]:
     if trace is None or not trace.frames:
         return []
     n = trace.frames[0].shape[0]
-    ranks = parse_ranks(state.shown, n)
+    try:
+        ranks = parse_ranks(state.shown, n)
+    except ValueError:  # more ranks than this plan has candidates: those it has (at least the best)
+        try:
+            ranks = [r for r in parse_ranks(state.shown, 1 << 20) if r < n] or [0]
+        except ValueError:
+            ranks = [0]
     return [int(trace.ranking[r]) for r in ranks] if trace.ranking is not None else ranks
 
 

@@ -13,6 +13,7 @@ from gsc.world.primitives import PRIMITIVES
 from gsc.world.tasks import TASKS
 
 from studio import state as S
+from studio.params_panel import number
 
 if TYPE_CHECKING:
     from studio.app import Studio
@@ -40,17 +41,21 @@ class TaskPanel:
         self._drawn: list | None = None
 
         on = studio.quiet.wrap
-        self.task.on_update(on(lambda e: studio.select_task(self.task.value, int(self.seed.value), e.client)))
-        self.resample.on_click(on(lambda e: studio.select_task(self.task.value, int(self.seed.value), e.client)))
+        self.task.on_update(on(lambda e: studio.select_task(self.task.value, self.scene_seed(), e.client)))
+        self.resample.on_click(on(lambda e: studio.select_task(self.task.value, self.scene_seed(), e.client)))
         self.drag.on_update(on(lambda e: studio.set_draggable(self.drag.value)))
         self.add.on_click(on(lambda e: studio.edit_skeleton(lambda s: S.add_step(s, "pick"), e.client)))
         self.reset.on_click(on(lambda e: studio.edit_skeleton(S.reset_skeleton, e.client)))
+
+    def scene_seed(self) -> int:
+        seed = number(self.seed, int)
+        return self.studio.state.seed if seed is None else seed
 
     def refresh(self) -> None:
         st = self.studio.state
         if st.task and self.task.value != st.task:
             self.task.value = st.task
-        if int(self.seed.value) != st.seed:
+        if number(self.seed, int) != st.seed:
             self.seed.value = st.seed
         origin = f"**{st.task}**" if st.task else "a custom problem"
         self.description.content = (TASKS[st.task].description if st.task else "") + (

@@ -110,7 +110,6 @@ def test_skeleton_editor(studio):
 
 def test_drag_release_moves_settles_or_reverts(studio):
     s = fresh(studio, "hook_reach/2")
-    box = s.state.scene.get("blue_box")
     target = (0.45, 0.35) if all(np.hypot(0.45 - o.pose.position[0], 0.35 - o.pose.position[1]) > 0.15
                                  for o in s.state.scene.objects if o.name != "blue_box") else (0.55, -0.35)
     release(s, "blue_box", *target, wxyz=(np.cos(0.2), 0.0, 0.0, np.sin(0.2)))
@@ -132,7 +131,7 @@ def test_drag_release_moves_settles_or_reverts(studio):
     assert not isinstance(s.view.handle("blue_box"), viser.TransformControlsHandle)
     assert np.allclose(s.view.handle("blue_box").position, settled.get("blue_box").pose.position, atol=1e-6)
     s.task_panel.drag.value = True
-    assert isinstance(s.view.handle("blue_box"), viser.TransformControlsHandle) and box.name == "blue_box"
+    assert isinstance(s.view.handle("blue_box"), viser.TransformControlsHandle)
 
 
 def test_parameters_panel_builds_the_plan_parameters(studio):
@@ -195,14 +194,16 @@ def test_plan_progress_player_and_candidates(studio):
     assert "only 6 candidates" in errors(s)[-1] and s.state.shown == "1-2"
     s.player.choice.value = "rank 3"
     assert s.state.rank == 2 and np.array_equal(S.chosen(s.state).actions, plan.candidate_actions[plan.ranking[2]])
-    s.player.start()
+    click(s.player.play)
+    assert s.player.playing and s.player.play.label == "Pause"
     try:
         seen = set()
         for _ in range(40):
             seen.add(s.state.step)
             threading.Event().wait(0.05)
     finally:
-        s.player.pause()
+        click(s.player.play)
+    assert not s.player.playing and s.player.play.label == "Play"
     assert len(seen) > 2  # the player steps through the timeline
 
 
@@ -396,6 +397,9 @@ def test_export_animation_is_one_html_page(studio):
     click(s.sessions_panel.export)
     assert "Plan first" in errors(s)[-1]
     plan_now(s)
+    s.sessions_panel.name.value = "../outside"
+    click(s.sessions_panel.export)
+    assert "Animation not exported" in errors(s)[-1] and not (s.sessions_root.parent / "outside").exists()
     s.sessions_panel.name.value = "anim"
     click(s.sessions_panel.export)
     page = (s.sessions_root / "anim" / "denoising.html").read_text()

@@ -180,8 +180,8 @@ def test_placement_checks_and_settles(world):
     assert math.dist(p.position[:2], (x, y)) < 0.01 and abs(p.yaw - 0.3) < 0.02
     assert abs(p.position[2] - box.size[2] / 2) < 0.005  # standing on the table
     assert world.read().get("blue_box").pose.distance(p)[0] < 1e-6  # the world holds what the studio shows
-    for where, message in (((1.2, 0.0), "off the table"),  # and onto the middle of the hook's handle: ((0.05, 0.02), "robot's base"),
-                           (tuple(moved.get("hook").pose.transform((0.0, -0.09, 0.0))[:2]), "interpenetrate hook")):
+    handle = tuple(moved.get("hook").pose.transform((0.0, -0.09, 0.0))[:2])  # on the hook's handle bar
+    for where, message in (((1.2, 0.0), "off the table"), ((0.05, 0.02), "robot's base"), (handle, "interpenetrate hook")):
         with pytest.raises(PlacementError, match=message):
             place(world, moved, "blue_box", *where, 0.0)
         assert world.read().get("blue_box").pose.distance(p)[0] < 1e-4  # reverted
@@ -206,3 +206,19 @@ def test_meshes_face_outwards():
     assert np.allclose(v.min(0), (-0.2, -0.11, -0.02), atol=1e-6) and np.allclose(v.max(0), (0.2, 0.11, 0.02), atol=1e-6)
     colors = G.chain_colors(5)
     assert colors.shape == (5, 3) and tuple(colors[0]) == (59, 76, 192) and tuple(colors[-1]) == (214, 48, 39)
+
+
+def test_shown_ranks_map_through_the_ranking_and_fit_the_plan(state):
+    spec = ChainSpec.of(state.scene, state.skeleton)
+    frames = [np.zeros((3, spec.layout.dim), dtype=np.float32)]
+    state.trace = S.Trace(spec, frames, ranking=np.array([2, 0, 1]), live=False)
+    state.shown = "1-2"
+    assert S.shown_candidates(state) == [2, 0]
+    state.shown = "1-8"  # chosen for a bigger plan: this one has three candidates
+    assert S.shown_candidates(state) == [2, 0, 1]
+    state.shown = "5-6"
+    assert S.shown_candidates(state) == [2]
+    state.trace = S.Trace(spec, frames)  # while sampling: no ranking yet, the first candidates
+    state.shown = "2-3"
+    assert S.shown_candidates(state) == [1, 2]
+    assert S.Trace(spec, []).serial != state.trace.serial
