@@ -70,6 +70,12 @@ def test_end_to_end_plan_scrub_simulate_screenshot(studio, page, tmp_path):
     assert B.blankness(B.canvas_png(page)) < 0.9  # the 3D canvas shows the scene, not one flat colour
 
 
+def traced(s) -> int:
+    """Frames of the trace being sampled (none before the sampler's first frame)."""
+    trace = s.state.trace
+    return 0 if trace is None else len(trace.frames)
+
+
 def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page):
     s = studio
     assert s.jobs.wait(60)
@@ -80,12 +86,12 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page):
     B.wait_for(lambda: b.get_by_label("Task").first.input_value() == "constrained_packing/1", 60, "the second browser to follow")
     s.update_settings(sampler="ancestral", steps=1024, candidates=32)  # long enough to leave in the middle
     a.get_by_role("button", name="Plan").click()
-    B.wait_for(lambda: s.jobs.busy == "planning" and len(s.state.trace.frames) > 2, 60, "planning to start")
+    B.wait_for(lambda: s.jobs.busy == "planning" and traced(s) > 2, 60, "planning to start")
     b.get_by_role("button", name="Plan").click()
     b.get_by_text("planning is already running").first.wait_for(timeout=60_000)  # refused, with a message
     a.close()  # the browser that asked leaves mid-plan
-    seen = len(s.state.trace.frames)
-    B.wait_for(lambda: len(s.state.trace.frames) > seen + 5, 60, "sampling to go on without its browser")
+    seen = traced(s)
+    B.wait_for(lambda: traced(s) > seen + 5, 60, "sampling to go on without its browser")
     assert s.jobs.busy == "planning"
     b.get_by_role("button", name="Cancel").click()  # the other browser can still cancel it ...
     B.wait_for(lambda: s.jobs.busy is None, 60, "the plan to stop")
