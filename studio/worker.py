@@ -117,7 +117,7 @@ def run_plan(
 
     def callback(info: dict) -> None:
         job.check()
-        frame = problem.known.apply(info["denoised"].detach()).numpy().astype(np.float32)
+        frame = problem.known.project(info["denoised"].detach()).numpy().astype(np.float32)
         on_step(int(info["i"]), steps, frame)
 
     return plan(scene, skeleton, params, torch.Generator().manual_seed(int(seed)), library, callback)

@@ -76,3 +76,21 @@ def test_chain_layout_known_state_holds_a_node_or_some_of_its_dims():
     assert torch.equal(layout.state(x, 0), s0.expand(5, 3))
     assert torch.equal(layout.state(x, 2), torch.tensor([[0.0, 0.0, 9.0]]).expand(5, 3))
     assert int(known.mask.sum()) == 4
+
+
+@pytest.mark.parametrize("name", sorted(SAMPLERS))
+def test_tied_dims_come_out_as_one_variable(name):
+    isotropic = Gaussian(torch.tensor([0.0, 1.0, 2.0, 3.0], dtype=torch.float64), torch.eye(4, dtype=torch.float64))
+    known = Known(VALUES, torch.tensor([True, False, False, False]), ties=torch.tensor([0, 1, 2, 1]))
+    g = torch.Generator().manual_seed(0)
+    x_T = torch.randn(4000, 4, generator=g, dtype=torch.float64)
+    steps = 32 if name == "dpmpp_2m" else 128
+    x = known.project(SAMPLERS[name](known.wrap(isotropic.eps_fn(SCHEDULE), SCHEDULE), x_T, SCHEDULE, steps=steps, generator=g))
+    assert torch.equal(x[:, 1], x[:, 3]) and torch.equal(x[:, 0], VALUES[0].expand(4000))
+    assert abs(float(x[:, 1].mean()) - 2.0) < 0.1  # N(1, 1) and N(3, 1) agreeing: mean 2
+    assert abs(float(x[:, 2].mean()) - 2.0) < 0.1 and float(x[:, 2].std()) > 0.8  # an untied dim is untouched
+
+
+def test_ties_must_name_every_dim():
+    with pytest.raises(ValueError, match="ties"):
+        Known(VALUES, MASK, ties=torch.tensor([0, 1]))

@@ -46,6 +46,24 @@ def test_known_parts_follow_the_skills_semantics():
     assert torch.allclose(values[table], torch.as_tensor(problem.start[table]))
 
 
+def test_objects_a_step_leaves_alone_keep_their_pose_across_it(library):
+    task = TASKS["constrained_packing/2"]
+    scene = sample_scene(task, 0)
+    problem = build(scene, task.skeleton, [0.5] * len(task.skeleton))
+    lay, ties = problem.layout, problem.known.ties
+    first = problem.row_of(task.steps[1].args[0])  # placed at link 2, left alone by pick at link 3
+
+    def row(k, r):
+        return ties[lay.state_slice(k)].reshape(E.ROWS, E.F)[r]
+
+    assert torch.equal(row(2, first), row(3, first)) and torch.equal(row(3, first), row(len(task.skeleton), first))
+    assert not torch.equal(row(1, first), row(2, first))  # the place moves it
+    assert not torch.equal(row(2, 0), row(3, 0))  # the end effector moves at every step
+    p = plan(scene, task.skeleton, PlanParams(candidates=3, steps=2), torch.Generator().manual_seed(0), library)
+    pose = slice(0, 7)
+    assert np.array_equal(p.candidate_states[:, 2, first, pose], p.candidate_states[:, -1, first, pose])
+
+
 def test_links_see_their_skill_order():
     scene = sample_scene("hook_reach/2", 0)
     problem = build(scene, ["pick(hook)", "pull(yellow_box, hook)"], [0.5, 0.5])

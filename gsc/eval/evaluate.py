@@ -62,13 +62,15 @@ class EvalConfig:
 _LIBRARIES: dict = {}
 
 
-def _library(root):
+def _library(root, skills: tuple[str, ...]):
+    """The skill models a task needs (loaded once per worker process)."""
     from gsc.models.library import SkillLibrary
 
-    if root not in _LIBRARIES:
+    key = (root, skills)
+    if key not in _LIBRARIES:
         torch.set_num_threads(1)
-        _LIBRARIES[root] = SkillLibrary.load(root)
-    return _LIBRARIES[root]
+        _LIBRARIES[key] = SkillLibrary.load(root, skills)
+    return _LIBRARIES[key]
 
 
 def trial_seed(seed: int, i: int) -> int:
@@ -103,7 +105,7 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
                           failed_step=None, failed_primitive=None,
                           reason="" if result.success else ("goal not met: " + ", ".join(result.goal_failures) if result.goal_failures else "no step sequence found"))
             return record
-        library = _library(config.models)
+        library = _library(config.models, tuple(sorted({step.primitive for step in task.steps})))
         generator = torch.Generator().manual_seed(seed)
         if config.closed_loop:
             return {**record, **_closed_loop_trial(config, task, scene, world, library, generator, seed, start)}

@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from gsc.world.scene import Scene
+from gsc.world.sim import TableWorld
 from gsc.world.skeleton import Step
 
 
@@ -68,6 +69,25 @@ class ExecutionResult:
 
 
 Progress = Callable[[StepReport], None]
+
+
+class OwnsWorld:
+    """A PyBullet `TableWorld` given to an executor, or made on first use and then closed by it."""
+
+    def _keep_world(self, world: TableWorld | None) -> None:
+        self._world = world
+        self._own_world = world is None
+
+    @property
+    def world(self) -> TableWorld:
+        if self._world is None:
+            self._world = TableWorld()
+        return self._world
+
+    def _close_world(self) -> None:
+        if self._own_world and self._world is not None:
+            self._world.close()
+            self._world = None
 
 
 class Executor(Protocol):

@@ -40,6 +40,7 @@ from gsc.execution.base import (
     ConnectionLost,
     ExecutionError,
     ExecutionResult,
+    OwnsWorld,
     Progress,
     RobotError,
     SafetyRefusal,
@@ -197,7 +198,7 @@ class Prepared:
         return f"{n} step{'s' if n != 1 else ''}, {moves} moves and {grips} gripper commands, {checks}{failed}"
 
 
-class FrankaExecutor:
+class FrankaExecutor(OwnsWorld):
     name = "franka"
 
     def __init__(
@@ -229,8 +230,7 @@ class FrankaExecutor:
         self.perceive = perceive
         self.realtime = (not _is_loopback(self.host)) if realtime is None else realtime
         self.on_log = on_log
-        self._world = world
-        self._own_world = world is None
+        self._keep_world(world)
         self._robot = None
         self._gripper = None
         self._arm: _Worker | None = None
@@ -265,12 +265,6 @@ class FrankaExecutor:
         log.info(text)
         if self.on_log is not None:
             self.on_log(text)
-
-    @property
-    def world(self) -> TableWorld:
-        if self._world is None:
-            self._world = TableWorld()
-        return self._world
 
     # --- connection -----------------------------------------------------------------------------
 
@@ -309,9 +303,7 @@ class FrankaExecutor:
     def close(self) -> None:
         """Disconnect, and close the dry-run world if the executor made it."""
         self.disconnect()
-        if self._own_world and self._world is not None:
-            self._world.close()
-            self._world = None
+        self._close_world()
 
     def _drop_links(self) -> None:
         """Let the worker threads drop the franky objects: a destructor that blocks then blocks them, not us."""

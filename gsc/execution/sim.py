@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gsc.execution.base import ExecutionError, ExecutionResult, Progress, StepReport
+from gsc.execution.base import ExecutionError, ExecutionResult, OwnsWorld, Progress, StepReport
 from gsc.world.primitives import PRIMITIVES, Outcome, PrimitiveError
 from gsc.world.scene import Scene
 from gsc.world.sim import TableWorld
@@ -38,7 +38,7 @@ def check_plan(skeleton: Sequence[Step], actions) -> np.ndarray:
     return a
 
 
-class SimExecutor:
+class SimExecutor(OwnsWorld):
     name = "sim"
 
     def __init__(
@@ -47,22 +47,13 @@ class SimExecutor:
         on_frame: Callable[[TableWorld], None] | None = None,
         frame_every: int = 8,
     ):
-        self._own_world = world is None
-        self._world = world
+        self._keep_world(world)
         self.on_frame = on_frame
         self.frame_every = max(1, int(frame_every))
         self.outcomes: list[Outcome] = []  # of the last run, one per step that ran (scripts and records)
 
-    @property
-    def world(self) -> TableWorld:
-        if self._world is None:
-            self._world = TableWorld()
-        return self._world
-
     def close(self) -> None:
-        if self._own_world and self._world is not None:
-            self._world.close()
-            self._world = None
+        self._close_world()
 
     def run(
         self,

@@ -4,7 +4,8 @@ N candidate chains are sampled at once: the composed score of the skeleton's ski
 (joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
 constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked by
-the product over links of Q(s, s') on their predicted states; the Plan keeps all of them and, when
+the product over links of Q(s, s') on their predicted states, those whose predicted states put
+one box inside another last (gsc.planning.feasibility); the Plan keeps all of them and, when
 asked, the trace: the denoised estimate of every node at every sampler step.
 """
 
@@ -21,6 +22,7 @@ from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
+from gsc.planning.feasibility import physically_possible
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.world import encoding as E
 from gsc.world.scene import Scene
@@ -149,7 +151,7 @@ def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Gen
     corrector = Langevin(params.corrector) if params.corrector else None
     with torch.inference_mode(not guiding):
         x0 = SAMPLERS[params.sampler](eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector)
-    return problem.known.apply(x0.detach()).clamp(-1.0, 1.0)
+    return problem.known.project(x0.detach()).clamp(-1.0, 1.0)
 
 
 def plan(
@@ -169,7 +171,7 @@ def plan(
 
     def record(info: dict) -> None:
         if params.trace:
-            frames.append(problem.known.apply(info["denoised"]).detach().numpy().astype(np.float32))
+            frames.append(problem.known.project(info["denoised"]).detach().numpy().astype(np.float32))
         if callback is not None:
             callback(info)
 
@@ -177,15 +179,20 @@ def plan(
     x0 = sample_chain(problem, params, generator, library, record)
     sampling = time.perf_counter() - t0
     scores = score_candidates(problem, x0, library)  # (N, K)
-    ranking = np.argsort(-np.prod(scores, axis=1), kind="stable")
     N, K = params.candidates, problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
+    ranking = rank(scores, states)
     actions = problem.layout.actions(x0).numpy()
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
         np.stack(frames) if frames else None, time.perf_counter() - start_time, {"sampling_s": sampling},
     )
+
+
+def rank(scores: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """Candidates best first: by the product of their Q scores, physically impossible chains last."""
+    return np.argsort(-(np.prod(scores, axis=1) * physically_possible(states)), kind="stable")
 
 
 @torch.no_grad()

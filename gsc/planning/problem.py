@@ -91,7 +91,21 @@ def build(scene: Scene, skeleton, gammas, start: np.ndarray | None = None) -> Ch
                 node[r] = True
         values[sl] = flat
         mask[sl] = node.reshape(-1)
-    return ChainProblem(scene, steps, layout, links, perms, Known(values, mask), start, moved)
+    return ChainProblem(scene, steps, layout, links, perms, Known(values, mask, _ties(layout, steps, scene, occupied)), start, moved)
+
+
+def _ties(layout: ChainLayout, steps, scene: Scene, occupied: np.ndarray) -> torch.Tensor:
+    """Group ids over the chain's dims: an object a step does not move keeps its row across that step."""
+    ties = torch.arange(layout.dim)
+    order = E.canonical_order(scene)
+    for k, step in enumerate(steps):
+        moved = {0} | {1 + order.index(step.args[i]) for i in PRIMITIVES[step.primitive].moves}
+        before, after = layout.state_slice(k), layout.state_slice(k + 1)
+        for r in range(E.ROWS):
+            if occupied[r] and r not in moved:
+                dims = slice(r * E.F, (r + 1) * E.F)
+                ties[after][dims] = ties[before][dims]
+    return ties
 
 
 class TableChainView:
