@@ -400,7 +400,7 @@ def main(argv=None) -> int:
     parser.add_argument("--untrained", action="store_true", help="small untrained networks instead of the models (a demo of the UI)")
     args = parser.parse_args(argv)
     if args.untrained:
-        from studio.untrained import untrained_library
+        from gsc.models.untrained import untrained_library
 
         library = untrained_library()
     else:

@@ -28,7 +28,7 @@ def run(frames_per_pass: int = 3, drags: int = 20, models: str | None = None, br
 
     from gsc.models.library import SkillLibrary
     from studio.app import Studio
-    from studio.untrained import untrained_library
+    from gsc.models.untrained import untrained_library
 
     library = SkillLibrary.load(models) if models else untrained_library()
     with contextlib.redirect_stdout(io.StringIO()):

@@ -30,7 +30,7 @@ def make(out: Path, task: str, seed: int, untrained: bool, models: str | None) -
     from gsc.models.library import DEFAULT_ROOT, SkillLibrary
     from studio import browser as B
     from studio.app import Studio
-    from studio.untrained import untrained_library
+    from gsc.models.untrained import untrained_library
 
     root = Path(models) if models else DEFAULT_ROOT
     if not untrained and not shipped_models_present(root):

@@ -1,5 +1,7 @@
 """The planner's mechanics, with untrained networks: what is known, shapes, determinism, trace, guidance."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -10,9 +12,12 @@ from gsc.diffusion.schedule import CosineSchedule
 from gsc.models.classifier import ClassifierConfig, SuccessClassifier
 from gsc.models.dit import ScoreNet, ScoreNetConfig
 from gsc.models.library import SkillLibrary
+from gsc.models.untrained import untrained_library
 from gsc.models.skill import SkillModel
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
+from gsc.planning.feasibility import physically_possible
+from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.tasks import TASKS, sample_scene
@@ -20,11 +25,7 @@ from gsc.world.tasks import TASKS, sample_scene
 
 @pytest.fixture(scope="module")
 def library():
-    torch.manual_seed(0)
-    cfg = ScoreNetConfig(depth=1, hidden=32, heads=2)
-    models = {s: SkillModel(s, ScoreNet(cfg).eval(), CosineSchedule(), PRIMITIVES[s].moves) for s in PRIMITIVES}
-    classifiers = {s: SuccessClassifier(ClassifierConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
-    return SkillLibrary(models, classifiers, root=None)
+    return untrained_library()
 
 
 def test_known_parts_follow_the_skills_semantics():
@@ -84,7 +85,13 @@ def test_plan_shapes_determinism_and_known_dims(library):
     assert np.array_equal(a.candidate_actions, b.candidate_actions)
     assert np.allclose(a.states[0], E.normalize(E.encode(scene)), atol=1e-6)  # the start state is exact
     assert sorted(a.ranking.tolist()) == list(range(5))
-    assert np.all(np.diff(np.prod(a.candidate_scores[a.ranking], axis=1)) <= 1e-9)  # ranked by the product of Q
+    rollout_s, rollout_q = rollout(build(scene, task.skeleton, [0.5] * K), library, torch.as_tensor(a.candidate_actions))
+    possible = physically_possible(a.candidate_states) & physically_possible(rollout_s.numpy().reshape(a.candidate_states.shape))
+    key = np.prod(a.candidate_scores, axis=1) * np.prod(rollout_q.numpy(), axis=1) * possible
+    assert np.all(np.diff(key[a.ranking]) <= 1e-9)  # by Q on the chain times Q along the rollout, impossible ones last
+    c = plan(scene, task.skeleton, replace(params, rollout_check=False), torch.Generator().manual_seed(1), library)
+    key = np.prod(c.candidate_scores, axis=1) * physically_possible(c.candidate_states)
+    assert np.all(np.diff(key[c.ranking]) <= 1e-9)  # ... or by Q on the chain alone
     assert a.predicted_scene(K).names == scene.names
 
 

@@ -8,7 +8,7 @@ import viser
 
 from studio import browser as B
 from studio.app import Studio
-from studio.untrained import untrained_library
+from gsc.models.untrained import untrained_library
 
 why = B.available()
 pytestmark = pytest.mark.skipif(why is not None, reason=why or "")

@@ -13,7 +13,7 @@ from gsc.world import predicates as P
 from gsc.world.tasks import TASKS
 from studio import state as S
 from studio.app import Studio
-from studio.untrained import untrained_library
+from gsc.models.untrained import untrained_library
 
 
 @pytest.fixture(scope="module")

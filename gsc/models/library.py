@@ -83,6 +83,8 @@ class SkillLibrary:
         if self._dynamics is None:
             self._dynamics = {}
         if skill not in self._dynamics:
+            if self.root is None:
+                raise CheckpointError(f"this skill library was built in memory without a dynamics model for {skill!r}")
             self._dynamics[skill] = load_dynamics(skill, self.root)
         return self._dynamics[skill]
 

@@ -1,8 +1,8 @@
 """The CEM baselines (as in STAP): search over action sequences scored through learned dynamics.
 
 A candidate is the skeleton's K actions (K x 4, in [-1, 1]). It is rolled out from the start
-state through each skill's learned dynamics model (gsc.models.dynamics, in the skill's row order;
-what the skeleton says stays put is held at its start value, as in the GSC chain), and scored by
+state through each skill's learned dynamics model (gsc.planning.rollout: what the skeleton says
+stays put stays put, as in the GSC chain), and scored by
 the product over steps of Q(s, s') on the rollout. Each of `iterations` rounds samples
 `population` candidates from a Gaussian (clipped to [-1, 1]), keeps the `elites` best and refits
 the mean and std to them; the best candidate seen is returned.
@@ -23,7 +23,8 @@ import torch
 
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import Plan, PlanParams, sample_chain
-from gsc.planning.problem import ChainProblem, build, row_dims
+from gsc.planning.problem import ChainProblem, build
+from gsc.planning.rollout import advance, rollout
 from gsc.world import encoding as E
 from gsc.world.scene import Scene
 from gsc.world.skeleton import Step
@@ -47,29 +48,6 @@ class CEMParams:
 
 
 @torch.no_grad()
-def rollout(problem: ChainProblem, library: SkillLibrary, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Roll `actions` (P, K, 4) out from the start state: (states (P, K + 1, S), Q (P, K))."""
-    P, K, _ = actions.shape
-    lay = problem.layout
-    known = problem.known
-    s = torch.as_tensor(problem.start.reshape(1, -1)).expand(P, -1)
-    states, scores = [s], []
-    for k, step in enumerate(problem.skeleton, start=1):
-        dims = torch.as_tensor(row_dims(problem.perms[k - 1]))
-        s_skill = s[:, dims]
-        s2_skill = library.dynamics(step.primitive)(s_skill, actions[:, k - 1])
-        s2 = torch.empty_like(s)
-        s2[:, dims] = s2_skill
-        sl = lay.state_slice(k)
-        mask = known.mask[sl]
-        s2 = torch.where(mask, known.values[sl], s2)  # what the skeleton says stays put, stays put
-        scores.append(library.classifiers[step.primitive](s_skill, s2[:, dims]))
-        states.append(s2)
-        s = s2
-    return torch.stack(states, dim=1), torch.stack(scores, dim=1)
-
-
-@torch.no_grad()
 def policy_actions(scene: Scene, problem: ChainProblem, library: SkillLibrary, generator: torch.Generator) -> torch.Tensor:
     """The policies' action sequence: each skill model's conditional sample given the state, chained
     through the dynamics models from the start state, (K, 4)."""
@@ -80,11 +58,7 @@ def policy_actions(scene: Scene, problem: ChainProblem, library: SkillLibrary, g
         x0 = sample_chain(one, PlanParams(candidates=1), generator, library)
         a = one.layout.action(x0, 1)  # (1, 4)
         actions.append(a[0])
-        dims = torch.as_tensor(row_dims(problem.perms[k - 1]))
-        s2 = torch.empty_like(s)
-        s2[:, dims] = library.dynamics(step.primitive)(s[:, dims], a)
-        sl = problem.layout.state_slice(k)
-        s = torch.where(problem.known.mask[sl], problem.known.values[sl], s2)
+        s, _ = advance(problem, library, s, k, a)
     return torch.stack(actions)
 
 

@@ -17,11 +17,12 @@ _BOX = E.KIND_FEATURE["box"]
 
 
 def box_penetration(states: np.ndarray) -> np.ndarray:
-    """Deepest footprint overlap (m, 0 when none) between two boxes at any node: (N, nodes, rows, F) -> (N,)."""
+    """Deepest footprint overlap between two boxes at any node (m; negative: the smallest clearance
+    along a separating axis, -inf when no two boxes share a level): (N, nodes, rows, F) -> (N,)."""
     x = E.denormalize(np.asarray(states, dtype=float))
     boxes = np.flatnonzero(states[0, 0, :, _BOX] > 0.0)  # the rows are the same objects in every candidate
     if len(boxes) < 2:
-        return np.zeros(states.shape[0])
+        return np.full(states.shape[0], -np.inf)
     b = x[:, :, boxes]  # (N, nodes, B, F)
     center, z = b[..., 0:2], b[..., 2]
     yaw = 0.5 * np.arctan2(b[..., 4], b[..., 3])  # boxes are encoded with their two-fold symmetry
@@ -33,12 +34,12 @@ def box_penetration(states: np.ndarray) -> np.ndarray:
     reach_i = (np.abs(np.einsum("...ak,...bk->...ab", candidates, axes[..., i, :, :])) * half[..., i, None, :]).sum(-1)
     reach_j = (np.abs(np.einsum("...ak,...bk->...ab", candidates, axes[..., j, :, :])) * half[..., j, None, :]).sum(-1)
     gap = np.abs(np.einsum("...ak,...k->...a", candidates, d)) - reach_i - reach_j  # > 0 along a separating axis
-    footprint = np.maximum(-gap.max(-1), 0.0)  # (N, nodes, pairs)
+    footprint = -gap.max(-1)  # (N, nodes, pairs)
     stacked = np.abs(z[..., i] - z[..., j]) >= height[..., i] + height[..., j]
-    depth = np.where(stacked, 0.0, footprint)
+    depth = np.where(stacked, -np.inf, footprint)
     return depth.reshape(depth.shape[0], -1).max(-1)
 
 
-def physically_possible(states: np.ndarray, tolerance: float = 0.005) -> np.ndarray:
-    """(N,) True where no two boxes interpenetrate by more than `tolerance` at any predicted state."""
-    return box_penetration(states) <= tolerance
+def physically_possible(states: np.ndarray, clearance: float = 0.0) -> np.ndarray:
+    """(N,) True where every two boxes at one level stay `clearance` apart at every predicted state."""
+    return box_penetration(states) <= -clearance

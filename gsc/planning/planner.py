@@ -5,7 +5,10 @@ N candidate chains are sampled at once: the composed score of the skeleton's ski
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
 constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked by
 the product over links of Q(s, s') on their predicted states, those whose predicted states put
-one box inside another last (gsc.planning.feasibility); the Plan keeps all of them and, when
+one box inside another last (gsc.planning.feasibility); with `rollout_check` (the default) the
+candidates' actions are also rolled out through the learned dynamics models and Q along that
+rollout multiplies in (gsc.planning.rollout), which catches chains whose predicted states the
+actions would not produce. The Plan keeps all of them and, when
 asked, the trace: the denoised estimate of every node at every sampler step.
 """
 
@@ -24,6 +27,7 @@ from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
 from gsc.planning.feasibility import physically_possible
 from gsc.planning.problem import ChainProblem, TableChainView, build
+from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
 from gsc.world.scene import Scene
 from gsc.world.skeleton import Skeleton
@@ -46,6 +50,7 @@ class PlanParams:
     steps: int | None = None  # default: 20 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
     candidates: int = 32
+    rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
     trace: bool = False
 
     def __post_init__(self):
@@ -181,7 +186,11 @@ def plan(
     scores = score_candidates(problem, x0, library)  # (N, K)
     N, K = params.candidates, problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
-    ranking = rank(scores, states)
+    if params.rollout_check:
+        r_states, r_scores = rollout(problem, library, problem.layout.actions(x0))
+        ranking = rank(scores, states, r_scores.numpy(), r_states.numpy().reshape(N, K + 1, E.ROWS, E.F))
+    else:
+        ranking = rank(scores, states)
     actions = problem.layout.actions(x0).numpy()
     best = ranking[0]
     return Plan(
@@ -190,9 +199,14 @@ def plan(
     )
 
 
-def rank(scores: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """Candidates best first: by the product of their Q scores, physically impossible chains last."""
-    return np.argsort(-(np.prod(scores, axis=1) * physically_possible(states)), kind="stable")
+def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,
+         rollout_states: np.ndarray | None = None) -> np.ndarray:
+    """Candidates best first: by the product of their Q scores on the predicted states (and, when
+    given, along the rollout of their actions), physically impossible chains last."""
+    key = np.prod(scores, axis=1) * physically_possible(states)
+    if rollout_scores is not None:
+        key = key * np.prod(rollout_scores, axis=1) * physically_possible(rollout_states)
+    return np.argsort(-key, kind="stable")
 
 
 @torch.no_grad()

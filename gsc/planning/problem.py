@@ -52,6 +52,10 @@ class ChainProblem:
     def row_of(self, obj: str) -> int:
         return 1 + E.canonical_order(self.scene).index(obj)
 
+    def left_alone(self, k: int) -> np.ndarray:
+        """(R,) bool: the occupied rows that step k (1-based) does not move."""
+        return _left_alone(self.scene, self.skeleton[k - 1])
+
     def skill_states(self, x: Tensor, k: int) -> tuple[Tensor, Tensor]:
         """Link k's (s, s') in its skill's order, flattened (N, S) each."""
         dims = torch.as_tensor(row_dims(self.perms[k - 1]))
@@ -91,20 +95,24 @@ def build(scene: Scene, skeleton, gammas, start: np.ndarray | None = None) -> Ch
                 node[r] = True
         values[sl] = flat
         mask[sl] = node.reshape(-1)
-    return ChainProblem(scene, steps, layout, links, perms, Known(values, mask, _ties(layout, steps, scene, occupied)), start, moved)
+    return ChainProblem(scene, steps, layout, links, perms, Known(values, mask, _ties(layout, steps, scene)), start, moved)
 
 
-def _ties(layout: ChainLayout, steps, scene: Scene, occupied: np.ndarray) -> torch.Tensor:
+def _left_alone(scene: Scene, step) -> np.ndarray:
+    order = E.canonical_order(scene)
+    moved = [0] + [1 + order.index(step.args[i]) for i in PRIMITIVES[step.primitive].moves]
+    rows = E.occupied(scene).copy()
+    rows[moved] = False
+    return rows
+
+
+def _ties(layout: ChainLayout, steps, scene: Scene) -> torch.Tensor:
     """Group ids over the chain's dims: an object a step does not move keeps its row across that step."""
     ties = torch.arange(layout.dim)
-    order = E.canonical_order(scene)
     for k, step in enumerate(steps):
-        moved = {0} | {1 + order.index(step.args[i]) for i in PRIMITIVES[step.primitive].moves}
-        before, after = layout.state_slice(k), layout.state_slice(k + 1)
-        for r in range(E.ROWS):
-            if occupied[r] and r not in moved:
-                dims = slice(r * E.F, (r + 1) * E.F)
-                ties[after][dims] = ties[before][dims]
+        before, after = ties[layout.state_slice(k)].view(E.ROWS, E.F), ties[layout.state_slice(k + 1)].view(E.ROWS, E.F)
+        rows = torch.as_tensor(_left_alone(scene, step))
+        after[rows] = before[rows]
     return ties
 
 

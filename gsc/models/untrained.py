@@ -1,7 +1,7 @@
-"""A skill library of small untrained networks: every code path of the studio without checkpoints.
+"""A skill library of small untrained networks: every code path of planning without checkpoints.
 
-The tests, the benchmark and a studio started with `--untrained` use it; its plans are noise, but
-they have the shapes, the trace and the scores of real ones.
+The tests, the studio benchmark and a studio started with `--untrained` use it; its plans are
+noise, but they have the shapes, the trace and the scores of real ones.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import torch
 from gsc.diffusion.schedule import CosineSchedule
 from gsc.models.classifier import ClassifierConfig, SuccessClassifier
 from gsc.models.dit import ScoreNet, ScoreNetConfig
+from gsc.models.dynamics import DynamicsConfig, DynamicsModel
 from gsc.models.library import SkillLibrary
 from gsc.models.skill import SkillModel
 from gsc.world.primitives import PRIMITIVES
@@ -21,4 +22,5 @@ def untrained_library(seed: int = 0) -> SkillLibrary:
     cfg = ScoreNetConfig(depth=1, hidden=32, heads=2)
     models = {s: SkillModel(s, ScoreNet(cfg).eval(), CosineSchedule(), PRIMITIVES[s].moves) for s in PRIMITIVES}
     classifiers = {s: SuccessClassifier(ClassifierConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
-    return SkillLibrary(models, classifiers, root=None)
+    dynamics = {s: DynamicsModel(DynamicsConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
+    return SkillLibrary(models, classifiers, root=None, _dynamics=dynamics)
