@@ -6,20 +6,22 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.planning.feasibility import box_penetration, physically_possible
+from gsc.planning.feasibility import penetration, physically_possible
 from gsc.planning.planner import rank
 from gsc.world import encoding as E
+from gsc.world import objects as O
 from gsc.world.tasks import TASKS, sample_scene
 
 
-def _two_boxes(first, second):
-    """A normalised (1, 1, ROWS, F) state holding two boxes given as (x, y, z, yaw, sx, sy, sz)."""
+def _two_boxes(first, second, kinds=("box", "box")):
+    """A normalised (1, 1, ROWS, F) state holding two objects given as (x, y, z, yaw, sx, sy, sz)."""
     state = np.full((E.ROWS, E.F), np.nan)
-    for r, (x, y, z, yaw, sx, sy, sz) in zip((2, 3), (first, second)):
+    for r, (x, y, z, yaw, sx, sy, sz), kind in zip((2, 3), (first, second), kinds):
+        k = 2 if kind == "box" else 1
         state[r] = 0.0
-        state[r, :5] = (x, y, z, math.cos(2 * yaw), math.sin(2 * yaw))
+        state[r, :5] = (x, y, z, math.cos(k * yaw), math.sin(k * yaw))
         state[r, 7:10] = (sx, sy, sz)
-        state[r, E.KIND_FEATURE["box"]] = 1.0
+        state[r, E.KIND_FEATURE[kind]] = 1.0
     return E.normalize(state)[None, None]
 
 
@@ -33,11 +35,11 @@ def test_apart_is_possible_and_overlap_is_not(ax, ay, bx, by, yaw_a, yaw_b, gap)
     a = (0.5, 0.0, 0.04, yaw_a, ax, ay, 0.08)
     reach = 0.5 * math.hypot(ax, ay) + 0.5 * math.hypot(bx, by)  # circumscribed circles apart: surely disjoint
     far = _two_boxes(a, (0.5 + reach + gap, 0.0, 0.04, yaw_b, bx, by, 0.08))
-    assert box_penetration(far)[0] < 1e-6
+    assert penetration(far)[0] < 1e-6
     inside = _two_boxes(a, (0.5 + 0.2 * min(ax, ay), 0.0, 0.04, yaw_b, bx, by, 0.08))
-    assert box_penetration(inside)[0] > 0.005 and not physically_possible(inside)[0]
+    assert penetration(inside)[0] > 0.005 and not physically_possible(inside)[0]
     swapped = _two_boxes((0.5 + 0.2 * min(ax, ay), 0.0, 0.04, yaw_b, bx, by, 0.08), a)
-    assert abs(box_penetration(swapped)[0] - box_penetration(inside)[0]) < 1e-6
+    assert abs(penetration(swapped)[0] - penetration(inside)[0]) < 1e-6
 
 
 def test_a_box_above_another_is_not_inside_it():
@@ -45,10 +47,21 @@ def test_a_box_above_another_is_not_inside_it():
     assert physically_possible(stacked)[0]
 
 
+def test_the_hook_is_its_two_bars():
+    hook = (0.5, 0.0, 0.02, 0.0, *O.HOOK_SIZE)  # handle along x at y = -0.09, head across at x = 0.68
+    inside_the_l = _two_boxes(hook, (0.6, 0.03, 0.04, 0.0, 0.05, 0.05, 0.08), ("hook", "box"))
+    on_the_handle = _two_boxes(hook, (0.45, -0.09, 0.04, 0.0, 0.05, 0.05, 0.08), ("hook", "box"))
+    on_the_head = _two_boxes(hook, (0.68, 0.05, 0.04, 0.0, 0.05, 0.05, 0.08), ("hook", "box"))
+    lifted = _two_boxes((0.5, 0.0, 0.40, 0.0, *O.HOOK_SIZE), (0.45, -0.09, 0.04, 0.0, 0.05, 0.05, 0.08), ("hook", "box"))
+    assert physically_possible(inside_the_l)[0] and physically_possible(lifted)[0]
+    assert not physically_possible(on_the_handle)[0] and not physically_possible(on_the_head)[0]
+
+
 def test_sampled_task_scenes_are_possible_and_impossible_chains_rank_last():
-    for name in ("constrained_packing/3", "rearrangement_push/3"):
-        s = E.normalize(E.encode(sample_scene(TASKS[name], 0)))
-        assert physically_possible(np.stack([s, s])[None])[0], name
+    for name in TASKS:
+        for seed in range(3):
+            s = E.normalize(E.encode(sample_scene(TASKS[name], seed)))
+            assert physically_possible(np.stack([s, s])[None], clearance=0.0)[0], (name, seed)
     good = _two_boxes((0.5, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08), (0.7, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08))
     bad = _two_boxes((0.5, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08), (0.51, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08))
     states = np.concatenate([bad, good])  # the impossible chain has the higher Q

@@ -1,10 +1,12 @@
-"""Physical sanity of predicted chains: boxes that interpenetrate at a predicted state.
+"""Physical sanity of predicted chains: solid parts that interpenetrate at a predicted state.
 
-The success classifiers were trained on states the simulator produced, where two boxes never
+The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
-another one. Candidate ranking therefore puts such chains last. Footprints are the boxes' oriented
-rectangles (separating-axis test), and two boxes count only when their vertical extents overlap
-too (a box on the rack top does not collide with one on the table beneath it).
+another one, or a hook is set down across a box. Candidate ranking therefore puts such chains
+last. The solid parts are the boxes' footprints and the hook's two bars (`gsc.world.objects`),
+as oriented rectangles (separating-axis test); two parts count only when their vertical extents
+overlap too (a box on the rack top does not collide with one on the table beneath it, nor a held
+hook with what it passes over).
 """
 
 from __future__ import annotations
@@ -12,34 +14,68 @@ from __future__ import annotations
 import numpy as np
 
 from gsc.world import encoding as E
+from gsc.world import objects as O
 
-_BOX = E.KIND_FEATURE["box"]
+_BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
+# The hook's bars in its own frame: (centre x, centre y, half length along x, half width along y).
+_HANDLE_LENGTH = O.HOOK_HEAD_X + O.HOOK_SIZE[0] / 2
+_HOOK_BARS = (
+    (-O.HOOK_SIZE[0] / 2 + _HANDLE_LENGTH / 2, O.HOOK_HANDLE_Y, _HANDLE_LENGTH / 2, O.HOOK_RADIUS),
+    (O.HOOK_HEAD_X, sum(O.HOOK_HEAD_Y) / 2, O.HOOK_RADIUS, (O.HOOK_HEAD_Y[1] - O.HOOK_HEAD_Y[0]) / 2),
+)
 
 
-def box_penetration(states: np.ndarray) -> np.ndarray:
-    """Deepest footprint overlap between two boxes at any node (m; negative: the smallest clearance
-    along a separating axis, -inf when no two boxes share a level): (N, nodes, rows, F) -> (N,)."""
-    x = E.denormalize(np.asarray(states, dtype=float))
-    boxes = np.flatnonzero(states[0, 0, :, _BOX] > 0.0)  # the rows are the same objects in every candidate
-    if len(boxes) < 2:
+def _parts(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rectangles of the solid parts: centres (..., P, 2), yaws, half extents (..., P, 2), z, half heights, owner rows (P,)."""
+    centres, yaws, halves, zs, heights, owners = [], [], [], [], [], []
+    for r in rows:
+        row = x[..., r, :]
+        if row[(0,) * (row.ndim - 1)][_HOOK] > 0.0:
+            yaw = np.arctan2(row[..., 4], row[..., 3])  # the hook has no rotational symmetry
+            c, s = np.cos(yaw), np.sin(yaw)
+            for bx, by, hx, hy in _HOOK_BARS:
+                centres.append(np.stack([row[..., 0] + c * bx - s * by, row[..., 1] + s * bx + c * by], -1))
+                yaws.append(yaw)
+                halves.append(np.broadcast_to(np.array([hx, hy]), row.shape[:-1] + (2,)))
+                zs.append(row[..., 2])
+                heights.append(np.full(row.shape[:-1], O.HOOK_RADIUS))
+                owners.append(r)
+        else:
+            centres.append(row[..., 0:2])
+            yaws.append(0.5 * np.arctan2(row[..., 4], row[..., 3]))  # boxes are encoded with their two-fold symmetry
+            halves.append(0.5 * row[..., 7:9])
+            zs.append(row[..., 2])
+            heights.append(0.5 * row[..., 9])
+            owners.append(r)
+    return (np.stack(centres, -2), np.stack(yaws, -1), np.stack(halves, -2), np.stack(zs, -1), np.stack(heights, -1),
+            np.array(owners))
+
+
+def penetration(states: np.ndarray) -> np.ndarray:
+    """Deepest overlap between two solid parts of different objects at any node (m; negative: the
+    smallest clearance along a separating axis, -inf when no two parts share a level):
+    (N, nodes, rows, F) -> (N,)."""
+    kinds = states[0, 0]  # the rows are the same objects in every candidate and node
+    rows = np.flatnonzero((kinds[:, _BOX] > 0.0) | (kinds[:, _HOOK] > 0.0))
+    if len(rows) < 2:
         return np.full(states.shape[0], -np.inf)
-    b = x[:, :, boxes]  # (N, nodes, B, F)
-    center, z = b[..., 0:2], b[..., 2]
-    yaw = 0.5 * np.arctan2(b[..., 4], b[..., 3])  # boxes are encoded with their two-fold symmetry
-    half, height = 0.5 * b[..., 7:9], 0.5 * b[..., 9]
-    axes = np.stack([np.stack([np.cos(yaw), np.sin(yaw)], -1), np.stack([-np.sin(yaw), np.cos(yaw)], -1)], -2)  # (..., 2, 2)
-    i, j = np.triu_indices(len(boxes), k=1)
+    centre, yaw, half, z, height, owner = _parts(E.denormalize(np.asarray(states, dtype=float)), rows)
+    axes = np.stack([np.stack([np.cos(yaw), np.sin(yaw)], -1), np.stack([-np.sin(yaw), np.cos(yaw)], -1)], -2)  # (..., P, 2, 2)
+    i, j = np.triu_indices(len(owner), k=1)
+    keep = owner[i] != owner[j]
+    i, j = i[keep], j[keep]
     candidates = np.concatenate([axes[..., i, :, :], axes[..., j, :, :]], axis=-2)  # the four axes of each pair
-    d = center[..., j, :] - center[..., i, :]
+    d = centre[..., j, :] - centre[..., i, :]
     reach_i = (np.abs(np.einsum("...ak,...bk->...ab", candidates, axes[..., i, :, :])) * half[..., i, None, :]).sum(-1)
     reach_j = (np.abs(np.einsum("...ak,...bk->...ab", candidates, axes[..., j, :, :])) * half[..., j, None, :]).sum(-1)
     gap = np.abs(np.einsum("...ak,...k->...a", candidates, d)) - reach_i - reach_j  # > 0 along a separating axis
-    footprint = -gap.max(-1)  # (N, nodes, pairs)
     stacked = np.abs(z[..., i] - z[..., j]) >= height[..., i] + height[..., j]
-    depth = np.where(stacked, -np.inf, footprint)
+    depth = np.where(stacked, -np.inf, -gap.max(-1))  # (N, nodes, pairs)
     return depth.reshape(depth.shape[0], -1).max(-1)
 
 
-def physically_possible(states: np.ndarray, clearance: float = 0.0) -> np.ndarray:
-    """(N,) True where every two boxes at one level stay `clearance` apart at every predicted state."""
-    return box_penetration(states) <= -clearance
+def physically_possible(states: np.ndarray, clearance: float = -0.005) -> np.ndarray:
+    """(N,) True where every two parts at one level stay `clearance` apart at every predicted state
+    (the default tolerates 5 mm of overlap: predicted states are not exact, and a pulled box rests
+    against the hook)."""
+    return penetration(states) <= -clearance
