@@ -15,13 +15,15 @@ import numpy as np
 
 from gsc.world import encoding as E
 from gsc.world import objects as O
+from gsc.world import predicates as P
+from gsc.world.poses import Pose
+from gsc.world.scene import SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
-# The hook's bars in its own frame: (centre x, centre y, half length along x, half width along y).
-_HANDLE_LENGTH = O.HOOK_HEAD_X + O.HOOK_SIZE[0] / 2
-_HOOK_BARS = (
-    (-O.HOOK_SIZE[0] / 2 + _HANDLE_LENGTH / 2, O.HOOK_HANDLE_Y, _HANDLE_LENGTH / 2, O.HOOK_RADIUS),
-    (O.HOOK_HEAD_X, sum(O.HOOK_HEAD_Y) / 2, O.HOOK_RADIUS, (O.HOOK_HEAD_Y[1] - O.HOOK_HEAD_Y[0]) / 2),
+# The hook's bars in its own frame, (centre x, centre y, half extent along x, along y), from the
+# predicates' solid parts of a hook at the origin.
+_HOOK_BARS = tuple(
+    (*r.center, *r.half) for r in P.shapes(SceneObject("hook", "hook", O.HOOK_SIZE, Pose()))
 )
 
 
