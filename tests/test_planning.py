@@ -8,18 +8,12 @@ import torch
 
 from gsc.diffusion.chain import Link, compose_chain
 from gsc.diffusion.known import Known
-from gsc.diffusion.schedule import CosineSchedule
-from gsc.models.classifier import ClassifierConfig, SuccessClassifier
-from gsc.models.dit import ScoreNet, ScoreNetConfig
-from gsc.models.library import SkillLibrary
 from gsc.models.untrained import untrained_library
-from gsc.models.skill import SkillModel
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
 from gsc.planning.feasibility import physically_possible
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
-from gsc.world.primitives import PRIMITIVES
 from gsc.world.tasks import TASKS, sample_scene
 
 

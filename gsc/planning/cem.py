@@ -27,7 +27,6 @@ from gsc.planning.problem import ChainProblem, build
 from gsc.planning.rollout import advance, rollout
 from gsc.world import encoding as E
 from gsc.world.scene import Scene
-from gsc.world.skeleton import Step
 
 
 @dataclass(frozen=True)

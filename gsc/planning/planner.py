@@ -186,12 +186,13 @@ def plan(
     scores = score_candidates(problem, x0, library)  # (N, K)
     N, K = params.candidates, problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
+    action_tensor = problem.layout.actions(x0)
     if params.rollout_check:
-        r_states, r_scores = rollout(problem, library, problem.layout.actions(x0))
+        r_states, r_scores = rollout(problem, library, action_tensor)
         ranking = rank(scores, states, r_scores.numpy(), r_states.numpy().reshape(N, K + 1, E.ROWS, E.F))
     else:
         ranking = rank(scores, states)
-    actions = problem.layout.actions(x0).numpy()
+    actions = action_tensor.numpy()
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,

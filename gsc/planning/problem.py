@@ -80,8 +80,7 @@ def build(scene: Scene, skeleton, gammas, start: np.ndarray | None = None) -> Ch
         rows = E.permutation(scene, step.args)
         perms.append(rows)
         links.append(Link(step.primitive, torch.as_tensor(row_dims(rows)), float(gammas[k])))
-        names = [step.args[i] for i in PRIMITIVES[step.primitive].moves]
-        moved.append(moved[-1] | {0} | {1 + E.canonical_order(scene).index(n) for n in names})
+        moved.append(moved[-1] | _moved_rows(scene, step))
     values = torch.zeros(layout.dim)
     mask = torch.zeros(layout.dim, dtype=torch.bool)
     flat = torch.as_tensor(start.reshape(-1))
@@ -98,11 +97,15 @@ def build(scene: Scene, skeleton, gammas, start: np.ndarray | None = None) -> Ch
     return ChainProblem(scene, steps, layout, links, perms, Known(values, mask, _ties(layout, steps, scene)), start, moved)
 
 
-def _left_alone(scene: Scene, step) -> np.ndarray:
+def _moved_rows(scene: Scene, step) -> set[int]:
+    """The rows a step moves: the end effector and the arguments its primitive moves."""
     order = E.canonical_order(scene)
-    moved = [0] + [1 + order.index(step.args[i]) for i in PRIMITIVES[step.primitive].moves]
+    return {0} | {1 + order.index(step.args[i]) for i in PRIMITIVES[step.primitive].moves}
+
+
+def _left_alone(scene: Scene, step) -> np.ndarray:
     rows = E.occupied(scene).copy()
-    rows[moved] = False
+    rows[list(_moved_rows(scene, step))] = False
     return rows
 
 
