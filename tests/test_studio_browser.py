@@ -88,7 +88,9 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page):
     a.get_by_role("button", name="Plan").click()
     B.wait_for(lambda: s.jobs.busy == "planning" and traced(s) > 2, 60, "planning to start")
     b.get_by_role("button", name="Plan").click()
-    b.get_by_text("planning is already running").first.wait_for(timeout=60_000)  # refused, with a message
+    refused = lambda: any(title == "Plan refused" and "planning is already running" in body for title, body, _ in s.log)  # noqa: E731
+    B.wait_for(refused, 120, "the second plan to be refused")  # (a loaded machine is slow to deliver the click)
+    b.get_by_text("planning is already running").first.wait_for(timeout=120_000)  # ... and told to that browser
     a.close()  # the browser that asked leaves mid-plan
     seen = traced(s)
     B.wait_for(lambda: traced(s) > seen + 5, 60, "sampling to go on without its browser")

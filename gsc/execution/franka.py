@@ -334,7 +334,10 @@ class FrankaExecutor(OwnsWorld):
         franky = _franky()
         if isinstance(e, franky.NetworkException) or (type(e) is RuntimeError and "Net" in str(e)):
             return self._lost(what, str(e))  # (a state read that timed out raises a bare RuntimeError("Net Exception"))
-        if isinstance(e, (franky.Exception, franky.GripperException)):  # control, command, invalid operation, ...
+        if isinstance(e, (franky.Exception, franky.GripperException)) or type(e) is RuntimeError:
+            # control, command, invalid operation, ...; and franky's motion generator failing on the robot's side
+            # (a bare RuntimeError such as "Motion planner failed with error code -111", met when a stop motion
+            # is asked of an arm that is standing still)
             self._armed = False
             return RobotError(f"the robot refused to {what}: {e}", recover=RECOVER_HINT)
         return e
