@@ -128,3 +128,36 @@ def test_auroc():
     assert auroc(torch.tensor([0.9, 0.8, 0.2, 0.1]), torch.tensor([1, 1, 0, 0])) == 1.0
     assert auroc(torch.tensor([0.1, 0.2, 0.8, 0.9]), torch.tensor([1, 1, 0, 0])) == 0.0
     assert auroc(torch.tensor([0.5, 0.5]), torch.tensor([1, 0])) == 0.5
+
+
+def test_attention_is_softmax_attention():
+    """The written-out attention gives what PyTorch's reference kernel gives, forward and backward."""
+    from gsc.models.dit import Block
+
+    block = Block(ScoreNetConfig())
+    x = torch.randn(6, 17, 128, requires_grad=True)
+    out = block.attention(x)
+    (grad,) = torch.autograd.grad(out.square().sum(), x)
+    M, T, H = x.shape
+    q, k, v = block.qkv(x).reshape(M, T, 3, block.heads, H // block.heads).permute(2, 0, 3, 1, 4)
+    ref = block.proj(torch.nn.functional.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(M, T, H))
+    (ref_grad,) = torch.autograd.grad(ref.square().sum(), x)
+    assert torch.allclose(out, ref, atol=1e-5) and torch.allclose(grad, ref_grad, atol=1e-4)
+
+
+def test_a_bf16_model_agrees_with_fp32():
+    """bf16 runs the network only: eps (and the gradient guidance takes through it) stay close to fp32's."""
+    fp32, bf16 = load_skill_model("place"), load_skill_model("place", precision=torch.bfloat16)
+    assert next(bf16.net.parameters()).dtype == torch.bfloat16
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(64, fp32.net.cfg.width, generator=gen).clamp(-1, 1)
+    t, parts = torch.rand(64, generator=gen), torch.tensor([JOINT, S_IN, S_OUT, JOINT]).repeat(16)
+    outs, grads = [], []
+    for model in (fp32, bf16):
+        xx = x.clone().requires_grad_(True)
+        e = model.eps(xx, t, parts)
+        outs.append(e.detach())
+        grads.append(torch.autograd.grad(e[:, :10].sum(), xx)[0])
+    assert outs[1].dtype == torch.float32
+    rel = lambda a, b: float((a - b).norm() / b.norm())  # noqa: E731
+    assert rel(outs[1], outs[0]) < 0.02 and rel(grads[1], grads[0]) < 0.02, (rel(outs[1], outs[0]), rel(grads[1], grads[0]))

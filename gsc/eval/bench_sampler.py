@@ -8,9 +8,11 @@ On one 8-link skeleton (constrained_packing/3: pick/place x 4) with 32 candidate
 - `speedup_vs_official_structure`: the official code's sampler structure, timed on the same
   machine: a 24-block, 16-head, hidden-128 network, 256 steps, one network call per link per step
   on 32 candidates (a few of its steps are timed and extrapolated to 256), divided by `time_fast_s`;
-- `matmul_fraction`: the fast plan's useful FLOP/s (the network's matrix-multiply FLOPs per forward
-  times the forwards it made, over its wall time) divided by this machine's matmul FLOP/s measured
-  now, at the same precision, on matrices of the network's own shapes;
+- `matmul_fraction`: the fast plan's useful FLOP/s (the network's matrix-multiply FLOPs over the
+  rows it served, each at its own token count: 17 for a joint row, 8 for a marginal; plus those of
+  the vector-Jacobian products constraint guidance takes through the network; over the plan's wall
+  time) divided by this machine's matmul FLOP/s measured now, at the same precision, on matrices of
+  the network's own shapes;
 - `fast_over_ancestral_cost`, `cost_k16_over_k8` (the fast plan on 16 links over 8).
 """
 
@@ -21,7 +23,6 @@ from dataclasses import dataclass
 
 import torch
 
-from gsc.diffusion.schedule import CosineSchedule
 from gsc.models.dit import JOINT, ScoreNet, ScoreNetConfig
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import PlanParams, plan
@@ -39,27 +40,36 @@ class BenchConfig:
     precision: str = "fp32"  # "fp32" or "bf16": the network's compute precision
 
 
-def matmul_flops_per_row(cfg: ScoreNetConfig) -> float:
-    """Multiply-add FLOPs of one transition (17 tokens) through the network, attention included."""
-    h, T = cfg.hidden, 2 * cfg.rows + 1
+def matmul_flops(cfg: ScoreNetConfig, tokens: int, vjp: bool = False) -> float:
+    """Multiply-add FLOPs of one transition of `tokens` tokens (17 for a joint row, 8 for a marginal)
+    through the network, attention included; with `vjp`, those of its vector-Jacobian product with
+    respect to the input instead (what guidance adds: every linear layer's input gradient, four
+    attention matmuls where the forward has two, nothing through adaLN, which sees only t)."""
+    h, T = cfg.hidden, tokens
     mlp = int(h * cfg.mlp_ratio)
     per_token = 2 * (h * 3 * h + h * h + h * mlp + mlp * h)  # qkv, proj, MLP
-    attention = 2 * 2 * T * h  # scores and weighted sum, per token
-    adaln = 2 * h * 6 * h / T  # one per row, spread over its tokens
+    attention = (4 if vjp else 2) * 2 * T * h  # scores and weighted sum (their gradients), per token
+    adaln = 0.0 if vjp else 2 * h * 6 * h / T  # one per row, spread over its tokens
     blocks = cfg.depth * T * (per_token + attention + adaln)
     embed_out = 2 * T * (2 * cfg.features * h + h * cfg.features)
     return float(blocks + embed_out)
 
 
 class CountingModel:
-    """Wraps a link model and counts the rows it serves (to turn forwards into FLOPs)."""
+    """Wraps a link model and counts the network FLOPs it spends (forwards, and the vector-Jacobian
+    products guidance takes through them)."""
 
     def __init__(self, model):
-        self.model, self.rows, self.skill = model, 0, model.skill
+        self.model, self.flops, self.skill = model, 0.0, model.skill
         self.schedule, self.net = model.schedule, model.net
 
     def eps(self, x, t, parts, known=None):
-        self.rows += x.shape[0]
+        cfg = self.net.cfg
+        joint = int((parts == JOINT).sum())
+        rows = {2 * cfg.rows + 1: joint, cfg.rows: x.shape[0] - joint}  # tokens -> rows
+        self.flops += sum(n * matmul_flops(cfg, T) for T, n in rows.items())
+        if torch.is_grad_enabled() and x.requires_grad:
+            self.flops += sum(n * matmul_flops(cfg, T, vjp=True) for T, n in rows.items())
         return self.model.eps(x, t, parts, known)
 
 
@@ -105,26 +115,26 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
     scene = sample_scene(task, 0)
     constraint = ({"kind": "spread_placements", "weight": 1.0},)
 
-    def timed(skeleton, sampler: str) -> tuple[float, int]:
-        best, rows = float("inf"), 0
+    def timed(skeleton, sampler: str) -> tuple[float, float]:
+        best, flops = float("inf"), 0.0
         for r in range(cfg.repeats):
             for m in counting.values():
-                m.rows = 0
+                m.flops = 0.0
             params = PlanParams(sampler=sampler, candidates=cfg.candidates, constraints=constraint)
             start = time.perf_counter()
             plan(scene, skeleton, params, torch.Generator().manual_seed(r), counted)
             best = min(best, time.perf_counter() - start)
-            rows = sum(m.rows for m in counting.values())
-        return best, rows
+            flops = sum(m.flops for m in counting.values())
+        return best, flops
 
     eight = task.skeleton
     sixteen = tuple(eight) + tuple(eight)
-    fast, fast_rows = timed(eight, "fast")
+    fast, fast_flops = timed(eight, "fast")
     ancestral, _ = timed(eight, "ancestral")
     fast16, _ = timed(sixteen, "fast")
     official = time_official_structure(cfg, len(eight))
     net_cfg = next(iter(library.models.values())).net.cfg
-    useful = fast_rows * matmul_flops_per_row(net_cfg) / fast
+    useful = fast_flops / fast
     machine = machine_matmul_flops(net_cfg, rows=cfg.candidates * 22, dtype=precision)
     return {
         "time_fast_s": fast,

@@ -16,7 +16,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import torch
-import torch.nn.functional as Fn
 from torch import Tensor, nn
 
 JOINT, S_IN, S_OUT = 0, 1, 2
@@ -60,8 +59,9 @@ class TimestepEmbedder(nn.Module):
     def forward(self, t: Tensor) -> Tensor:
         half = self.frequencies // 2
         freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
-        args = (1000.0 * t.float())[:, None] * freqs[None]  # (M, half)
-        return self.mlp(torch.cat([torch.cos(args), torch.sin(args)], dim=-1))  # (M, hidden)
+        args = (1000.0 * t.float())[:, None] * freqs[None]  # (M, half), in fp32 whatever the network's precision
+        features = torch.cat([torch.cos(args), torch.sin(args)], dim=-1).to(self.mlp[0].weight.dtype)
+        return self.mlp(features)  # (M, hidden)
 
 
 class Block(nn.Module):
@@ -80,10 +80,13 @@ class Block(nn.Module):
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(h, 6 * h))
 
     def attention(self, x: Tensor) -> Tensor:
+        """Softmax attention written out: over 17 tokens two batched matmuls are all it takes, and its
+        backward (constraint guidance differentiates through the network) stays fast in bf16, where
+        PyTorch's fused CPU kernel is several times slower than the forward."""
         M, T, H = x.shape
         q, k, v = self.qkv(x).reshape(M, T, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4)  # (M, heads, T, d)
-        out = Fn.scaled_dot_product_attention(q, k, v)  # (M, heads, T, d)
-        return self.proj(out.transpose(1, 2).reshape(M, T, H))
+        weights = torch.softmax((q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5, dim=-1)  # (M, heads, T, T)
+        return self.proj((weights @ v).transpose(1, 2).reshape(M, T, H))
 
     def forward(self, x: Tensor, c: Tensor) -> Tensor:
         shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)

@@ -35,12 +35,15 @@ class SkillModel:
     net: ScoreNet
     schedule: CosineSchedule
     moves: tuple[int, ...]  # the skill's arguments whose rows change (the end effector always does)
-    precision: torch.dtype = torch.float32
+    precision: torch.dtype = torch.float32  # the network's weights and compute (bf16: converted in place)
+
+    def __post_init__(self):
+        self.net.to(self.precision)
 
     def eps(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor:
-        """x (M, W) [s_in, a, s_out], t (M,), parts (M,), known (M, W) bool -> eps (M, W)."""
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.precision == torch.bfloat16):
-            v = self.net(x, t, parts, known).float()
+        """x (M, W) [s_in, a, s_out], t (M,), parts (M,), known (M, W) bool -> eps (M, W) in x's dtype.
+        The schedule's arithmetic stays in x's precision; only the network runs in `precision`."""
+        v = self.net(x.to(self.precision), t, parts, known).to(x.dtype)
         alpha, sigma = self.schedule.alpha_sigma(t)
         return sigma[:, None] * x + alpha[:, None] * v  # eps = sigma x_t + alpha v
 
