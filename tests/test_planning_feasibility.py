@@ -66,3 +66,7 @@ def test_sampled_task_scenes_are_possible_and_impossible_chains_rank_last():
     bad = _two_boxes((0.5, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08), (0.51, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08))
     states = np.concatenate([bad, good])  # the impossible chain has the higher Q
     assert list(rank(np.array([[0.99], [0.5]]), states)) == [1, 0]
+    both_bad = np.concatenate([bad, bad, good])  # among chains failing the same check, Q decides
+    assert list(rank(np.array([[0.2], [0.9], [0.1]]), both_bad)) == [2, 1, 0]
+    rolled = np.concatenate([good, bad, good])  # a rollout that fails counts against the chain
+    assert list(rank(np.array([[0.9], [0.8], [0.5]]), both_bad[[2, 2, 2]], np.ones((3, 1)), rolled)) == [0, 2, 1]

@@ -202,12 +202,15 @@ def plan(
 
 def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,
          rollout_states: np.ndarray | None = None) -> np.ndarray:
-    """Candidates best first: by the product of their Q scores on the predicted states (and, when
-    given, along the rollout of their actions), physically impossible chains last."""
-    key = np.prod(scores, axis=1) * physically_possible(states)
+    """Candidates best first: first by how many of the physical checks they pass (the predicted
+    states; when given, the rollout of their actions too), then by the product of their Q scores
+    (on both). Among candidates that fail the same checks Q still decides; ties keep sampling order."""
+    q = np.prod(scores, axis=1)
+    passed = physically_possible(states).astype(int)
     if rollout_scores is not None:
-        key = key * np.prod(rollout_scores, axis=1) * physically_possible(rollout_states)
-    return np.argsort(-key, kind="stable")
+        q = q * np.prod(rollout_scores, axis=1)
+        passed = passed + physically_possible(rollout_states)
+    return np.lexsort((-q, -passed))
 
 
 @torch.no_grad()
