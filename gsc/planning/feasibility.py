@@ -27,12 +27,13 @@ _HOOK_BARS = tuple(
 )
 
 
-def _parts(x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Rectangles of the solid parts: centres (..., P, 2), yaws, half extents (..., P, 2), z, half heights, owner rows (P,)."""
+def _parts(x: np.ndarray, rows: np.ndarray, hooks: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Rectangles of the solid parts of `rows` (`hooks`: which of them are hooks): centres (..., P, 2), yaws,
+    half extents (..., P, 2), z, half heights, owner rows (P,)."""
     centres, yaws, halves, zs, heights, owners = [], [], [], [], [], []
-    for r in rows:
+    for r, hook in zip(rows, hooks):
         row = x[..., r, :]
-        if row[(0,) * (row.ndim - 1)][_HOOK] > 0.0:
+        if hook:
             yaw = np.arctan2(row[..., 4], row[..., 3])  # the hook has no rotational symmetry
             c, s = np.cos(yaw), np.sin(yaw)
             for bx, by, hx, hy in _HOOK_BARS:
@@ -61,7 +62,7 @@ def penetration(states: np.ndarray) -> np.ndarray:
     rows = np.flatnonzero((kinds[:, _BOX] > 0.0) | (kinds[:, _HOOK] > 0.0))
     if len(rows) < 2:
         return np.full(states.shape[0], -np.inf)
-    centre, yaw, half, z, height, owner = _parts(E.denormalize(np.asarray(states, dtype=float)), rows)
+    centre, yaw, half, z, height, owner = _parts(E.denormalize(np.asarray(states, dtype=float)), rows, kinds[rows, _HOOK] > 0.0)
     axes = np.stack([np.stack([np.cos(yaw), np.sin(yaw)], -1), np.stack([-np.sin(yaw), np.cos(yaw)], -1)], -2)  # (..., P, 2, 2)
     i, j = np.triu_indices(len(owner), k=1)
     keep = owner[i] != owner[j]

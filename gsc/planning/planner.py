@@ -3,13 +3,14 @@
 N candidate chains are sampled at once: the composed score of the skeleton's skill models
 (joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
-constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked by
-the product over links of Q(s, s') on their predicted states, those whose predicted states put
-one box inside another last (gsc.planning.feasibility); with `rollout_check` (the default) the
-candidates' actions are also rolled out through the learned dynamics models and Q along that
-rollout multiplies in (gsc.planning.rollout), which catches chains whose predicted states the
-actions would not produce. The Plan keeps all of them and, when
-asked, the trace: the denoised estimate of every node at every sampler step.
+constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked
+first by whether their predicted states are physically possible (no two solid parts inside each
+other, gsc.planning.feasibility), then by the product over links of Q(s, s') on those states; with
+`rollout_check` (the default) the candidates' actions are also rolled out through the learned
+dynamics models (gsc.planning.rollout), the rollout's feasibility counts as a second check and Q
+along it multiplies in, which catches chains whose predicted states the actions would not
+produce (`rank`). The Plan keeps all of them and, when asked, the trace: the denoised estimate of
+every node at every sampler step.
 """
 
 from __future__ import annotations
