@@ -7,6 +7,7 @@ SwiftShader renders WebGL in software, so the 3D canvas shows in screenshots wit
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import io
 import os
 import shutil
@@ -75,6 +76,7 @@ def wait_for(predicate, timeout_s: float, what: str) -> None:
         if predicate():
             return
         time.sleep(0.1)
+    faulthandler.dump_traceback(all_threads=True)  # where the server's threads were, for the failure report
     raise TimeoutError(f"waited {timeout_s:.0f} s for {what}")
 
 

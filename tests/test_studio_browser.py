@@ -2,10 +2,12 @@
 browsers on one state, and a browser that leaves mid-plan."""
 
 import os
+import time
 
 import pytest
 import viser
 
+from studio import app as studio_app
 from studio import browser as B
 from studio.app import Studio
 from gsc.models.untrained import untrained_library
@@ -76,15 +78,31 @@ def traced(s) -> int:
     return 0 if trace is None else len(trace.frames)
 
 
-def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page):
+def paced(seconds: float):
+    """`run_plan` with each sampler step held `seconds`: a plan that outlasts the test on any machine
+    (the untrained models sample 1024 steps in seconds), without the CPU load of a big one."""
+    real = studio_app.run_plan
+
+    def run_plan(scene, skeleton, params, seed, library, on_step, job):
+        def slow_step(i, steps, frame):
+            time.sleep(seconds)
+            on_step(i, steps, frame)
+
+        return real(scene, skeleton, params, seed, library, slow_step, job)
+
+    return run_plan
+
+
+def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, monkeypatch):
     s = studio
+    monkeypatch.setattr(studio_app, "run_plan", paced(0.25))  # 1024 steps: over four minutes
     assert s.jobs.wait(60)
     a, b = page, B.open_studio(browser, url(s), viewport=B.SMALL)
     a.get_by_role("tab", name="Task").click()
     B.choose(a, "Task", "constrained_packing/1")
     B.wait_for(lambda: s.state.task == "constrained_packing/1", 60, "the task to change")
     B.wait_for(lambda: b.get_by_label("Task").first.input_value() == "constrained_packing/1", 60, "the second browser to follow")
-    s.update_settings(sampler="ancestral", steps=1024, candidates=32)  # long enough to leave in the middle
+    s.update_settings(sampler="ancestral", steps=1024)
     a.get_by_role("button", name="Plan").click()
     B.wait_for(lambda: s.jobs.busy == "planning" and traced(s) > 2, 60, "planning to start")
     b.get_by_role("button", name="Plan").click()
