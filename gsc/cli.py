@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+PRECISIONS = ("fp32", "bf16")  # the keys of gsc.models.library.PRECISIONS (the CLI imports torch only for a command)
+
 
 def _write_json(path: str | None, payload: dict) -> None:
     text = json.dumps(payload, indent=2, sort_keys=False)
@@ -108,7 +110,8 @@ def _models_check(args: argparse.Namespace) -> int:
     from gsc.eval.models_check import ModelsCheckConfig, run_models_check
 
     skills = tuple(args.skills.split(",")) if args.skills else ModelsCheckConfig().skills
-    config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models)
+    config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models,
+                              precision=args.precision)
     _write_json(args.json, run_models_check(config))
     return 0
 
@@ -121,6 +124,7 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--sampler", default="fast", choices=["fast", "ancestral"])
     check.add_argument("--steps", type=int, default=None)
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
+    check.add_argument("--precision", default="fp32", choices=PRECISIONS)
     check.add_argument("--json", default=None)
     check.set_defaults(func=_models_check)
 
@@ -214,7 +218,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     bench = sub.add_parser("bench", help="speed benchmarks").add_subparsers(dest="bench_cmd", required=True)
     b = bench.add_parser("sampler", help="planner speed, side by side with the official structure")
     b.add_argument("--json", default=None)
-    b.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    b.add_argument("--precision", default="fp32", choices=PRECISIONS)
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--models", default=None)
     b.set_defaults(func=_bench_sampler)

@@ -33,3 +33,16 @@ def test_plans_every_task_end_to_end(shipped, world, name):
     assert np.all((p.candidate_scores >= 0) & (p.candidate_scores <= 1))
     result = SimExecutor(world).run(scene, p.skeleton, p.actions)
     assert result.reports and result.reports[0].status in ("succeeded", "failed")
+
+
+def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings():
+    from gsc import cli
+    from gsc.eval.models_check import ModelsCheckConfig, run_models_check
+    from gsc.models.library import PRECISIONS
+
+    assert set(cli.PRECISIONS) == set(PRECISIONS)  # the command line offers exactly the library's precisions
+    config = ModelsCheckConfig(scenes=2, skills=("pick",), steps=2, ranked_of=2, precision="bf16")
+    report = run_models_check(config, progress=False)
+    assert (report["sampler"], report["steps"], report["precision"], report["scenes"]) == ("fast", 2, "bf16", 2)
+    for key in ("skills", "data_distribution", "ranked_of_2"):
+        assert set(report[key]) == {"pick"} and report[key]["pick"] in (0.0, 0.5, 1.0)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 
 from gsc.models.dit import JOINT, ScoreNet, ScoreNetConfig
-from gsc.models.library import SkillLibrary
+from gsc.models.library import PRECISIONS, SkillLibrary
 from gsc.planning.planner import PlanParams, plan
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -107,7 +107,7 @@ def time_official_structure(cfg: BenchConfig, links: int) -> float:
 
 
 def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
-    precision = {"fp32": torch.float32, "bf16": torch.bfloat16}[cfg.precision]
+    precision = PRECISIONS[cfg.precision]
     library = SkillLibrary.load(cfg.models, ("pick", "place"), precision=precision)
     counting = {k: CountingModel(m) for k, m in library.models.items()}
     counted = SkillLibrary(counting, library.classifiers, library.root)

@@ -19,6 +19,7 @@ from gsc.world.primitives import PRIMITIVES
 
 DEFAULT_ROOT = Path(__file__).resolve().parents[2] / "assets" / "models"
 SKILLS = tuple(PRIMITIVES)
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}  # the score networks' compute precision, by name
 
 
 def _dataclass_from(cls, data, path: Path):
