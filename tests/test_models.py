@@ -121,7 +121,9 @@ def test_marginals_see_only_their_tokens():
     joint = torch.tensor([JOINT])
     assert not torch.allclose(net(x, t, joint)[:, : E.STATE_DIM], net(y, t, joint)[:, : E.STATE_DIM])
     mixed = net(torch.cat([x, x, x]), t.repeat(3), torch.tensor([JOINT, S_IN, S_OUT]))  # one call, three parts
-    assert torch.allclose(mixed[1, : E.STATE_DIM], net(x, t, part)[0, : E.STATE_DIM], atol=1e-6)
+    assert torch.allclose(mixed[1, : E.STATE_DIM], net(x, t, part)[0, : E.STATE_DIM], atol=1e-5)  # (batched with other rows: float rounding)
+    s_out = net(x, t, torch.tensor([S_OUT]))[0, -E.STATE_DIM :]
+    assert torch.allclose(mixed[2, -E.STATE_DIM :], s_out, atol=1e-5) and not torch.allclose(mixed[1, : E.STATE_DIM], s_out)
 
 
 def test_auroc():

@@ -168,27 +168,28 @@ class ScoreNet(nn.Module):
     def forward(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor:
         """x (M, W), t (M,), parts (M,) long, known (M, W) bool or None -> v (M, W).
 
-        Rows are run in groups by part, each on its own tokens only: the joint on all 17, a marginal
-        on its 8 (the same result as masking the others out of attention, at half the cost).
+        Joint rows run on all 17 tokens; marginal rows, of s and of s' together, on their own 8 only
+        (the same result as masking the others out of attention, at half the cost).
         """
-        M, R, F, A = x.shape[0], self.cfg.rows, self.cfg.features, self.cfg.action_dim
-        S = R * F
+        M, R, A = x.shape[0], self.cfg.rows, self.cfg.action_dim
+        S = self.cfg.state_dim
         tokens = self.embed(x, known)  # (M, 2R + 1, h)
         c = self.t_embedder(t) + self.part_embedder(parts)  # (M, h)
         out = x.new_zeros(M, 2 * S + A)
-        for part, first, last in ((JOINT, 0, 2 * R + 1), (S_IN, 0, R), (S_OUT, R + 1, 2 * R + 1)):
-            rows = (parts == part).nonzero().squeeze(-1)
-            if rows.numel() == 0:
-                continue
-            h, cr = tokens[rows, first:last], c[rows]
-            for block in self.blocks:
-                h = block(h, cr)
-            h = self.final_layer.modulated(h, cr)
-            if part == JOINT:
-                out[rows] = torch.cat([self.final_layer.state(h[:, :R]).reshape(-1, S), self.final_layer.action(h[:, R]),
-                                       self.final_layer.state(h[:, R + 1 :]).reshape(-1, S)], dim=-1).to(out.dtype)
-            elif part == S_IN:
-                out[rows, :S] = self.final_layer.state(h).reshape(-1, S).to(out.dtype)
-            else:
-                out[rows, S + A :] = self.final_layer.state(h).reshape(-1, S).to(out.dtype)
+        joint, s_in, s_out = ((parts == part).nonzero().squeeze(-1) for part in (JOINT, S_IN, S_OUT))
+        if joint.numel():
+            h = self._transform(tokens[joint], c[joint])  # (J, 2R + 1, h)
+            out[joint] = torch.cat([self.final_layer.state(h[:, :R]).reshape(-1, S), self.final_layer.action(h[:, R]),
+                                    self.final_layer.state(h[:, R + 1 :]).reshape(-1, S)], dim=-1).to(out.dtype)
+        if s_in.numel() or s_out.numel():
+            h = self._transform(torch.cat([tokens[s_in, :R], tokens[s_out, R + 1 :]]), c[torch.cat([s_in, s_out])])
+            v = self.final_layer.state(h).reshape(-1, S).to(out.dtype)  # (I + O, S)
+            out[s_in, :S] = v[: s_in.numel()]
+            out[s_out, S + A :] = v[s_in.numel() :]
         return out
+
+    def _transform(self, h: Tensor, c: Tensor) -> Tensor:
+        """Tokens (M, T, h) through the blocks and the final modulation, conditioned on c (M, h)."""
+        for block in self.blocks:
+            h = block(h, c)
+        return self.final_layer.modulated(h, c)
