@@ -2,13 +2,10 @@
 
 import json
 
-import numpy as np
 import pytest
 import torch
 
 from gsc.data.collect import CollectConfig, collect
-from gsc.data.dataset import TransitionDataset
-from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import auroc
 from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
