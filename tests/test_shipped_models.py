@@ -7,7 +7,6 @@ import torch
 from gsc.execution.sim import SimExecutor
 from gsc.models.library import DEFAULT_ROOT, SKILLS, SkillLibrary
 from gsc.planning.planner import PlanParams, plan
-from gsc.world.sim import TableWorld
 from gsc.world.tasks import TASKS, sample_scene
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pybullet as pb
 
 from gsc.world import objects as O
-from gsc.world.motion import Gripper, Move, MotionScript
+from gsc.world.motion import Move, MotionScript
 from gsc.world.poses import Pose, angle_between, from_pybullet, to_pybullet
 from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, Panda
 from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, WORLD_EXTENT, Grasp, Scene, SceneObject
