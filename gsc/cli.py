@@ -139,7 +139,7 @@ def _eval(args: argparse.Namespace) -> int:
     cem = json.loads(args.cem) if args.cem else {}
     config = EvalConfig(task=args.task, planner=args.planner, trials=args.trials, workers=args.workers, seed=args.seed,
                         out=args.out, best_of=args.best_of, plan=plan, cem=cem, models=args.models,
-                        closed_loop=args.closed_loop, perturb_after=args.perturb_after)
+                        precision=args.precision, closed_loop=args.closed_loop, perturb_after=args.perturb_after)
     from gsc.runner import make_runner
 
     _write_json(None, evaluate(config, runner=make_runner(args.workers, args.ray))["summary"])
@@ -153,7 +153,7 @@ def _study(args: argparse.Namespace) -> int:
 
     base = EvalConfig(task="hook_reach/1", trials=args.trials, workers=args.workers, seed=args.seed, best_of=args.best_of,
                       plan=json.loads(args.plan) if args.plan else {}, cem=json.loads(args.cem) if args.cem else {},
-                      models=args.models)
+                      models=args.models, precision=args.precision)
     runner = make_runner(args.workers, args.ray)
     kwargs = {}
     if args.name == "main":
@@ -194,6 +194,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan", default=None, help='GSC parameters as JSON, e.g. \'{"gamma": 0.5, "candidates": 32}\'')
     p.add_argument("--cem", default=None, help="CEM parameters as JSON")
     p.add_argument("--models", default=None)
+    p.add_argument("--precision", default="fp32", choices=PRECISIONS)
     p.add_argument("--ray", default=None, help="run on Ray: 'local' or a cluster address (default: local processes)")
     p.add_argument("--closed-loop", default=None, choices=["replan", "open"], help="execute-monitor-replan, or its open-loop baseline")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
@@ -210,6 +211,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--planners", default="gsc,random_cem,policy_cem", help="main: comma-separated planners")
     st.add_argument("--results", default="docs/results")
     st.add_argument("--models", default=None)
+    st.add_argument("--precision", default="fp32", choices=PRECISIONS)
     st.add_argument("--ray", default=None)
     st.set_defaults(func=_study)
     r = sub.add_parser("report", help="results -> markdown table, summary.json and a bar chart")

@@ -54,3 +54,12 @@ def test_closed_loop_trials_run_with_a_perturbation(tmp_path, tiny_models, mode)
     assert record["events"] and all(0.0 <= e["q"] <= 1.0 for e in record["events"])
     if mode == "open":
         assert record["replans"] == 0 and [e["step"] for e in record["events"]] == [1, 2, 3, 4]
+
+
+def test_a_bf16_evaluation_records_its_precision_and_a_bad_one_is_refused(tmp_path, tiny_models):
+    config = EvalConfig(task="hook_reach/1", trials=1, models=str(tiny_models), precision="bf16",
+                        plan={"candidates": 2, "steps": 2}, best_of=1, out=str(tmp_path / "gsc.json"))
+    report = evaluate(config, progress=False)
+    assert report["config"]["precision"] == "bf16" and report["summary"]["trials"] == 1
+    with pytest.raises(ValueError, match="precision must be one of"):
+        EvalConfig(task="hook_reach/1", precision="fp16")

@@ -26,6 +26,7 @@ import torch
 from tqdm import tqdm
 
 from gsc.execution.sim import SimExecutor
+from gsc.models.library import PRECISIONS, SkillLibrary
 from gsc.runner import LocalRunner
 from gsc.world import predicates as P
 from gsc.world.sim import TableWorld
@@ -46,6 +47,7 @@ class EvalConfig:
     plan: dict = field(default_factory=dict)  # PlanParams fields for gsc
     cem: dict = field(default_factory=dict)  # CEMParams fields for the CEM planners
     models: str | None = None
+    precision: str = "fp32"  # the score networks' compute precision, a key of PRECISIONS
     closed_loop: str | None = None  # "replan" (execute-monitor-replan) or "open" (its open-loop baseline), gsc only
     perturb_after: int | None = None  # the perturbation protocol: displace an object after this step (1-based)
 
@@ -57,19 +59,19 @@ class EvalConfig:
             raise ValueError("closed_loop is 'replan' or 'open', with the gsc planner")
         if self.trials < 1 or self.workers < 1 or self.best_of < 1:
             raise ValueError("trials, workers and best_of must be positive")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {self.precision!r}")
 
 
 _LIBRARIES: dict = {}
 
 
-def _library(root, skills: tuple[str, ...]):
+def _library(root, skills: tuple[str, ...], precision: str = "fp32"):
     """The skill models a task needs (loaded once per worker process)."""
-    from gsc.models.library import SkillLibrary
-
-    key = (root, skills)
+    key = (root, skills, precision)
     if key not in _LIBRARIES:
         torch.set_num_threads(1)
-        _LIBRARIES[key] = SkillLibrary.load(root, skills)
+        _LIBRARIES[key] = SkillLibrary.load(root, skills, PRECISIONS[precision])
     return _LIBRARIES[key]
 
 
@@ -105,7 +107,7 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
                           failed_step=None, failed_primitive=None,
                           reason="" if result.success else ("goal not met: " + ", ".join(result.goal_failures) if result.goal_failures else "no step sequence found"))
             return record
-        library = _library(config.models, tuple(sorted({step.primitive for step in task.steps})))
+        library = _library(config.models, tuple(sorted({step.primitive for step in task.steps})), config.precision)
         generator = torch.Generator().manual_seed(seed)
         if config.closed_loop:
             return {**record, **_closed_loop_trial(config, task, scene, world, library, generator, seed, start)}

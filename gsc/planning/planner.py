@@ -34,7 +34,8 @@ from gsc.world.scene import Scene
 from gsc.world.skeleton import Skeleton
 
 SAMPLERS = {"ancestral": sample_ancestral, "fast": sample_dpmpp_2m}
-DEFAULT_STEPS = {"ancestral": 128, "fast": 20}
+# fast: 10 steps did as well as 20 in every skill's models check (docs/results/models_check.json)
+DEFAULT_STEPS = {"ancestral": 128, "fast": 10}
 
 
 class PlanningError(ValueError):
@@ -48,7 +49,7 @@ class PlanParams:
     alpha: float = 1.0
     constraints: tuple[dict, ...] = ()
     sampler: str = "fast"  # "fast" (DPM-Solver++ 2M) or "ancestral" (the paper's)
-    steps: int | None = None  # default: 20 fast, 128 ancestral
+    steps: int | None = None  # default: 10 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
     candidates: int = 32
     rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
