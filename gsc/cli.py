@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 PRECISIONS = ("fp32", "bf16")  # the keys of gsc.models.library.PRECISIONS (the CLI imports torch only for a command)
+PRECISION_HELP = "the score networks' (default: bf16 where the CPU has native bf16, else fp32)"
 
 
 def _write_json(path: str | None, payload: dict) -> None:
@@ -124,7 +125,7 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--sampler", default="fast", choices=["fast", "ancestral"])
     check.add_argument("--steps", type=int, default=None)
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
-    check.add_argument("--precision", default="fp32", choices=PRECISIONS)
+    check.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     check.add_argument("--json", default=None)
     check.set_defaults(func=_models_check)
 
@@ -194,7 +195,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plan", default=None, help='GSC parameters as JSON, e.g. \'{"gamma": 0.5, "candidates": 32}\'')
     p.add_argument("--cem", default=None, help="CEM parameters as JSON")
     p.add_argument("--models", default=None)
-    p.add_argument("--precision", default="fp32", choices=PRECISIONS)
+    p.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--ray", default=None, help="run on Ray: 'local' or a cluster address (default: local processes)")
     p.add_argument("--closed-loop", default=None, choices=["replan", "open"], help="execute-monitor-replan, or its open-loop baseline")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
@@ -211,7 +212,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--planners", default="gsc,random_cem,policy_cem", help="main: comma-separated planners")
     st.add_argument("--results", default="docs/results")
     st.add_argument("--models", default=None)
-    st.add_argument("--precision", default="fp32", choices=PRECISIONS)
+    st.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     st.add_argument("--ray", default=None)
     st.set_defaults(func=_study)
     r = sub.add_parser("report", help="results -> markdown table, summary.json and a bar chart")
@@ -220,7 +221,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     bench = sub.add_parser("bench", help="speed benchmarks").add_subparsers(dest="bench_cmd", required=True)
     b = bench.add_parser("sampler", help="planner speed, side by side with the official structure")
     b.add_argument("--json", default=None)
-    b.add_argument("--precision", default="fp32", choices=PRECISIONS)
+    b.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--models", default=None)
     b.set_defaults(func=_bench_sampler)

@@ -413,7 +413,8 @@ def main(argv=None) -> int:
     with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner: the studio prints its address below
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     studio = Studio(server, library, task=args.task, seed=args.seed, sessions_root=args.sessions)
-    print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {args.task}, seed {args.seed}; Ctrl-C to stop)", flush=True)
+    print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {args.task}, seed {args.seed}, "
+          f"models in {library.precision}; Ctrl-C to stop)", flush=True)
     try:
         server.sleep_forever()
     except KeyboardInterrupt:

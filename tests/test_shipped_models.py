@@ -45,3 +45,15 @@ def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings()
     assert (report["sampler"], report["steps"], report["precision"], report["scenes"]) == ("fast", 2, "bf16", 2)
     for key in ("skills", "data_distribution", "ranked_of_2"):
         assert set(report[key]) == {"pick"} and report[key]["pick"] in (0.0, 0.5, 1.0)
+
+
+def test_the_default_precision_is_bf16_only_where_the_cpu_computes_it(monkeypatch):
+    from gsc.models import library as L
+
+    for native, name in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(L, "native_bf16", lambda: native)
+        assert L.default_precision() == name
+        lib = L.SkillLibrary.load(skills=("pick",))
+        assert lib.precision == name and next(lib.models["pick"].net.parameters()).dtype == L.PRECISIONS[name]
+    with pytest.raises(ValueError, match="precision must be one of"):
+        L.SkillLibrary.load(skills=("pick",), precision="fp16")

@@ -34,10 +34,10 @@ OFFICIAL = ScoreNetConfig(hidden=128, depth=24, heads=16)
 @dataclass(frozen=True)
 class BenchConfig:
     candidates: int = 32
-    official_steps_timed: int = 3
+    official_steps_timed: int = 8
     repeats: int = 2
     models: str | None = None
-    precision: str = "fp32"  # "fp32" or "bf16": the network's compute precision
+    precision: str | None = None  # "fp32" or "bf16": the network's compute precision (default: the library's)
 
 
 def matmul_flops(cfg: ScoreNetConfig, tokens: int, vjp: bool = False) -> float:
@@ -107,10 +107,10 @@ def time_official_structure(cfg: BenchConfig, links: int) -> float:
 
 
 def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
-    precision = PRECISIONS[cfg.precision]
-    library = SkillLibrary.load(cfg.models, ("pick", "place"), precision=precision)
+    library = SkillLibrary.load(cfg.models, ("pick", "place"), cfg.precision)
+    precision = PRECISIONS[library.precision]
     counting = {k: CountingModel(m) for k, m in library.models.items()}
-    counted = SkillLibrary(counting, library.classifiers, library.root)
+    counted = SkillLibrary(counting, library.classifiers, library.root, precision=library.precision)
     task = TASKS["constrained_packing/3"]
     scene = sample_scene(task, 0)
     constraint = ({"kind": "spread_placements", "weight": 1.0},)
@@ -146,7 +146,7 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
         "machine_matmul_gflops": machine / 1e9,
         "fast_over_ancestral_cost": fast / ancestral,
         "cost_k16_over_k8": fast16 / fast,
-        "config": {"candidates": cfg.candidates, "links": len(eight), "precision": cfg.precision,
+        "config": {"candidates": cfg.candidates, "links": len(eight), "precision": library.precision,
                    "fast_steps": PlanParams().num_steps, "ancestral_steps": PlanParams(sampler="ancestral").num_steps,
                    "threads": torch.get_num_threads()},
     }

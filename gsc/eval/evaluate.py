@@ -26,7 +26,7 @@ import torch
 from tqdm import tqdm
 
 from gsc.execution.sim import SimExecutor
-from gsc.models.library import PRECISIONS, SkillLibrary
+from gsc.models.library import PRECISIONS, SkillLibrary, default_precision
 from gsc.runner import LocalRunner
 from gsc.world import predicates as P
 from gsc.world.sim import TableWorld
@@ -47,7 +47,7 @@ class EvalConfig:
     plan: dict = field(default_factory=dict)  # PlanParams fields for gsc
     cem: dict = field(default_factory=dict)  # CEMParams fields for the CEM planners
     models: str | None = None
-    precision: str = "fp32"  # the score networks' compute precision, a key of PRECISIONS
+    precision: str | None = None  # the score networks' (a key of PRECISIONS; default: the library's default)
     closed_loop: str | None = None  # "replan" (execute-monitor-replan) or "open" (its open-loop baseline), gsc only
     perturb_after: int | None = None  # the perturbation protocol: displace an object after this step (1-based)
 
@@ -59,19 +59,19 @@ class EvalConfig:
             raise ValueError("closed_loop is 'replan' or 'open', with the gsc planner")
         if self.trials < 1 or self.workers < 1 or self.best_of < 1:
             raise ValueError("trials, workers and best_of must be positive")
-        if self.precision not in PRECISIONS:
+        if self.precision is not None and self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {self.precision!r}")
 
 
 _LIBRARIES: dict = {}
 
 
-def _library(root, skills: tuple[str, ...], precision: str = "fp32"):
+def _library(root, skills: tuple[str, ...], precision: str | None):
     """The skill models a task needs (loaded once per worker process)."""
     key = (root, skills, precision)
     if key not in _LIBRARIES:
         torch.set_num_threads(1)
-        _LIBRARIES[key] = SkillLibrary.load(root, skills, PRECISIONS[precision])
+        _LIBRARIES[key] = SkillLibrary.load(root, skills, precision)
     return _LIBRARIES[key]
 
 
@@ -198,7 +198,8 @@ def evaluate(config: EvalConfig, progress: bool = True, runner=None) -> dict:
         bar.set_postfix(success=f"{ok}/{len(records)}")
     bar.close()
     ordered = [records[i] for i in range(config.trials)]
-    report = {"config": asdict(config), "summary": summarise(ordered, config), "trials": ordered}
+    recorded = {**asdict(config), "precision": config.precision or default_precision()}  # as this machine resolves it
+    report = {"config": recorded, "summary": summarise(ordered, config), "trials": ordered}
     if config.out:
         Path(config.out).parent.mkdir(parents=True, exist_ok=True)
         Path(config.out).write_text(json.dumps(report, indent=1) + "\n")

@@ -17,7 +17,7 @@ import torch
 from tqdm import tqdm
 
 from gsc.data.collect import SKILL_IDS, VARIANT_WEIGHTS
-from gsc.models.library import PRECISIONS, SKILLS, SkillLibrary
+from gsc.models.library import SKILLS, SkillLibrary
 from gsc.planning.planner import PlanParams, plan
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.sim import TableWorld
@@ -35,14 +35,14 @@ class ModelsCheckConfig:
     steps: int | None = None
     ranked_of: int = 8
     models: str | None = None  # checkpoint root (default: the shipped models)
-    precision: str = "fp32"  # the score networks' compute precision (a key of PRECISIONS)
+    precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
 
 
 def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: bool = True) -> dict:
-    library = SkillLibrary.load(config.models, config.skills, PRECISIONS[config.precision])
+    library = SkillLibrary.load(config.models, config.skills, config.precision)
     report: dict = {"skills": {}, "data_distribution": {}, f"ranked_of_{config.ranked_of}": {}, "scenes": config.scenes,
                     "sampler": config.sampler, "steps": PlanParams(sampler=config.sampler, steps=config.steps).num_steps,
-                    "precision": config.precision}
+                    "precision": library.precision}
     bar = tqdm(total=config.scenes * len(config.skills), desc="models check", file=sys.stderr, disable=not progress)
     with TableWorld() as world:
         for skill in config.skills:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import re
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -20,6 +22,22 @@ from gsc.world.primitives import PRIMITIVES
 DEFAULT_ROOT = Path(__file__).resolve().parents[2] / "assets" / "models"
 SKILLS = tuple(PRIMITIVES)
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}  # the score networks' compute precision, by name
+
+
+@functools.cache
+def native_bf16() -> bool:
+    """Whether this CPU computes bf16 in hardware (AVX-512 BF16 or AMX flags in /proc/cpuinfo)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:  # not Linux: assume not
+        return False
+    return re.search(r"\b(avx512_bf16|amx_bf16)\b", flags) is not None
+
+
+def default_precision() -> str:
+    """bf16 where the CPU computes it natively (success matched fp32's: docs/results/models_check.json
+    and README), fp32 elsewhere, where bf16 arithmetic is emulated and slower than fp32."""
+    return "bf16" if native_bf16() else "fp32"
 
 
 def _dataclass_from(cls, data, path: Path):
@@ -78,6 +96,7 @@ class SkillLibrary:
     classifiers: dict[str, SuccessClassifier]
     root: Path | None
     _dynamics: dict[str, DynamicsModel] | None = None
+    precision: str = "fp32"  # the score networks' (a key of PRECISIONS)
 
     def dynamics(self, skill: str) -> DynamicsModel:
         """The skill's learned dynamics (for the CEM baselines), loaded on first use."""
@@ -90,8 +109,11 @@ class SkillLibrary:
         return self._dynamics[skill]
 
     @staticmethod
-    def load(root: str | Path | None = None, skills=SKILLS, precision: torch.dtype = torch.float32) -> "SkillLibrary":
-        root = Path(root or DEFAULT_ROOT)
-        return SkillLibrary(
-            {s: load_skill_model(s, root, precision) for s in skills}, {s: load_classifier(s, root) for s in skills}, root
-        )
+    def load(root: str | Path | None = None, skills=SKILLS, precision: str | None = None) -> "SkillLibrary":
+        """The skills' checkpoints under `root` (default: the shipped ones); `precision` a key of
+        PRECISIONS, default `default_precision()`."""
+        root, precision = Path(root or DEFAULT_ROOT), precision or default_precision()
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+        models = {s: load_skill_model(s, root, PRECISIONS[precision]) for s in skills}
+        return SkillLibrary(models, {s: load_classifier(s, root) for s in skills}, root, precision=precision)
