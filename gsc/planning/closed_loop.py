@@ -12,6 +12,9 @@ where the plan predicted it. It re-plans
   precondition was lost, e.g. a box knocked out of reach): the latest earlier step from which the
   skeleton validates again.
 
+Before it re-plans it checks the task's goal on the observed scene: a goal that already holds (a
+push's box knocked under the rack before the push) ends the run, a success, with nothing left to do.
+
 `observe` (the scene after each step) and `perturb` (applied to the world after a given step, for
 the perturbation protocol) are arguments, so the same loop serves the simulator and hardware.
 """
@@ -60,6 +63,7 @@ class LoopResult:
     events: list[LoopEvent] = field(default_factory=list)
     replans: int = 0
     goal_failures: list[str] = field(default_factory=list)
+    goal_reached_at: int | None = None  # the step after which the goal held and the run stopped early
 
 
 def resume_index(skeleton, scene: Scene, current: int) -> int | None:
@@ -139,6 +143,9 @@ def run_closed_loop(
         if why is None:
             index = nxt
             continue
+        if not P.failing(scene, goal):
+            event.why, result.goal_reached_at = why + "; the goal already holds: done", index
+            break
         if nxt is None or result.replans >= config.max_replans:
             event.why = why + ("; no earlier step can resume" if nxt is None else "; out of re-plans")
             break
@@ -147,7 +154,7 @@ def run_closed_loop(
         current, offset, index = plan(scene, steps[nxt:], params, generator, library), nxt, nxt
     result.scene = scene
     result.goal_failures = P.failing(scene, goal)
-    result.success = index >= len(steps) and not result.goal_failures
+    result.success = (index >= len(steps) or result.goal_reached_at is not None) and not result.goal_failures
     return result
 
 
