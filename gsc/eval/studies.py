@@ -86,7 +86,7 @@ def plot_gamma(summary: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.4))
+    fig, ax = plt.subplots(figsize=(6, 3.4))  # wide enough for the axis label
     for task, rates in summary.items():
         ax.plot([float(g) for g in rates], list(rates.values()), marker="o", label=task)
     ax.set_xlabel("gamma (weight of the previous skill's marginal at a shared state)")
