@@ -151,7 +151,7 @@ def _closed_loop_trial(config: EvalConfig, task, scene, world, library, generato
         "success": result.success,
         "planning_s": time.perf_counter() - start,
         "replans": result.replans,
-        "goal_reached_at": None if result.goal_reached_at is None else result.goal_reached_at + 1,  # stopped early, done
+        "goal_reached_at": None if result.goal_reached_at is None else result.goal_reached_at + 1,  # 1-based; the run ended there
         "events": [{"step": e.step + 1, "primitive": e.primitive, "success": e.success, "q": e.q,
                     "replan_from": None if e.replan_from is None else e.replan_from + 1, "why": e.why} for e in result.events],
         "failed_step": None if result.success or failed is None else failed.step + 1,
