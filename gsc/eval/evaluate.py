@@ -26,7 +26,7 @@ import torch
 from tqdm import tqdm
 
 from gsc.execution.sim import SimExecutor
-from gsc.models.library import PRECISIONS, SkillLibrary, default_precision
+from gsc.models.library import SkillLibrary, resolve_precision
 from gsc.runner import LocalRunner
 from gsc.world import predicates as P
 from gsc.world.sim import TableWorld
@@ -47,7 +47,7 @@ class EvalConfig:
     plan: dict = field(default_factory=dict)  # PlanParams fields for gsc
     cem: dict = field(default_factory=dict)  # CEMParams fields for the CEM planners
     models: str | None = None
-    precision: str | None = None  # the score networks' (a key of PRECISIONS; default: the library's default)
+    precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
     closed_loop: str | None = None  # "replan" (execute-monitor-replan) or "open" (its open-loop baseline), gsc only
     perturb_after: int | None = None  # the perturbation protocol: displace an object after this step (1-based)
 
@@ -59,8 +59,7 @@ class EvalConfig:
             raise ValueError("closed_loop is 'replan' or 'open', with the gsc planner")
         if self.trials < 1 or self.workers < 1 or self.best_of < 1:
             raise ValueError("trials, workers and best_of must be positive")
-        if self.precision is not None and self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {self.precision!r}")
+        resolve_precision(self.precision)  # a bad name fails here, before any worker starts
 
 
 _LIBRARIES: dict = {}
@@ -199,7 +198,7 @@ def evaluate(config: EvalConfig, progress: bool = True, runner=None) -> dict:
         bar.set_postfix(success=f"{ok}/{len(records)}")
     bar.close()
     ordered = [records[i] for i in range(config.trials)]
-    recorded = {**asdict(config), "precision": config.precision or default_precision()}  # as this machine resolves it
+    recorded = {**asdict(config), "precision": resolve_precision(config.precision)}  # as this machine resolves it
     report = {"config": recorded, "summary": summarise(ordered, config), "trials": ordered}
     if config.out:
         Path(config.out).parent.mkdir(parents=True, exist_ok=True)

@@ -40,6 +40,14 @@ def default_precision() -> str:
     return "bf16" if native_bf16() else "fp32"
 
 
+def resolve_precision(name: str | None) -> str:
+    """`name` checked against PRECISIONS, or `default_precision()` for None."""
+    name = name or default_precision()
+    if name not in PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {name!r}")
+    return name
+
+
 def _dataclass_from(cls, data, path: Path):
     if not isinstance(data, dict):
         raise CheckpointError(f"{path.with_suffix('.json')}: architecture must be an object")
@@ -112,8 +120,6 @@ class SkillLibrary:
     def load(root: str | Path | None = None, skills=SKILLS, precision: str | None = None) -> "SkillLibrary":
         """The skills' checkpoints under `root` (default: the shipped ones); `precision` a key of
         PRECISIONS, default `default_precision()`."""
-        root, precision = Path(root or DEFAULT_ROOT), precision or default_precision()
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+        root, precision = Path(root or DEFAULT_ROOT), resolve_precision(precision)
         models = {s: load_skill_model(s, root, PRECISIONS[precision]) for s in skills}
         return SkillLibrary(models, {s: load_classifier(s, root) for s in skills}, root, precision=precision)
