@@ -84,7 +84,8 @@ def _train(args: argparse.Namespace) -> int:
 
     parts = tuple(args.parts.split(",")) if args.parts else TrainConfig(skill=args.skill).parts
     config = TrainConfig(skill=args.skill, data=args.data, out=args.out, steps=args.steps, batch=args.batch,
-                         q_steps=args.q_steps, seed=args.seed, threads=args.threads, successes=args.successes, parts=parts)
+                         q_steps=args.q_steps, seed=args.seed, threads=args.threads, successes=args.successes, parts=parts,
+                         init=args.init, **({} if args.lr is None else {"lr": args.lr}))
     _write_json(None, train(config))
     return 0
 
@@ -98,6 +99,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--q-steps", type=int, default=4000)
     p.add_argument("--successes", type=int, default=None, help="train on the dataset prefix holding this many successes")
+    p.add_argument("--lr", type=float, default=None, help="the score network's peak learning rate (default 5e-4)")
+    p.add_argument("--init", default=None, metavar="ROOT",
+                   help="fine-tune the score network from the skill's checkpoint under ROOT (e.g. assets/models)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--parts", default=None, help="retrain only these of q,dynamics (default: all three models)")

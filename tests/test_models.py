@@ -1,5 +1,6 @@
 """Skill models: a tiny training run learns, checkpoints round-trip exactly, bad ones are refused."""
 
+import dataclasses
 import json
 
 import pytest
@@ -11,7 +12,7 @@ from gsc.models.classifier import auroc
 from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
 from gsc.models.library import load_classifier, load_skill_model
 from gsc.models.skill import loss_weights, static_known, training_masks, untouched_rows
-from gsc.models.train import TrainConfig, train
+from gsc.models.train import TrainConfig, starting_net, train
 from gsc.world import encoding as E
 
 
@@ -72,6 +73,29 @@ def test_bad_checkpoints_are_refused(trained, tmp_path):
         load_skill_model("pick", tmp_path)
     with pytest.raises(CheckpointError, match="no checkpoint config"):
         load_skill_model("place", tmp_path)
+
+
+def test_fine_tuning_starts_from_the_checkpoint_and_says_so(trained, tmp_path):
+    cfg, _ = trained
+    fine = dataclasses.replace(cfg, out=str(tmp_path), init=cfg.out, steps=40, warmup=5, eval_every=20, q_steps=20, dynamics_steps=20)
+    start = starting_net(fine)
+    assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(), load_skill_model("pick", cfg.out).net.state_dict().values()))
+    train(fine, progress=False)
+    fresh = json.loads((cfg.directory / "train_log.json").read_text())["score"]["train"]
+    tuned = json.loads((fine.directory / "train_log.json").read_text())["score"]["train"]
+    assert tuned[0] < 0.8 * fresh[0], (tuned, fresh)  # it began where the checkpoint left off, not from scratch
+    config = json.loads((fine.directory / "score.json").read_text())
+    assert config["init"]["root"] == cfg.out and config["init"]["steps"] == cfg.steps
+    assert config["metrics"]["total_steps"] == cfg.steps + 40
+    card = (fine.directory / "card.md").read_text()
+    assert f"fine-tuned from `{cfg.out}` (a network of {cfg.steps} steps)" in card and f"--init {cfg.out}" in card
+
+
+def test_fine_tuning_from_a_missing_checkpoint_writes_nothing(trained, tmp_path):
+    cfg, _ = trained
+    with pytest.raises(CheckpointError, match="no checkpoint config"):
+        train(dataclasses.replace(cfg, out=str(tmp_path / "out"), init=str(tmp_path / "nowhere")), progress=False)
+    assert not list((tmp_path / "out").rglob("*.safetensors"))
 
 
 def test_weights_file_holds_no_pickle(trained):

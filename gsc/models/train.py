@@ -4,6 +4,10 @@ Outputs in `OUT/SKILL/`: `score.safetensors` + `score.json` (EMA weights), `q.sa
 `q.json`, `loss.png`, `train_log.json` and `card.md` (data counts, training time, final losses,
 held-out metrics). Held-out data: every transition whose episode number falls in the last tenth
 modulo 10, so the split does not depend on the order shards were written in.
+
+With `init` (a checkpoint root), the score network starts from that root's weights for the skill
+instead of from scratch (fine-tuning: a fresh warm-up and cosine schedule over `steps`); its
+checkpoint and card record where it started and the steps it had before.
 """
 
 from __future__ import annotations
@@ -23,9 +27,11 @@ from tqdm import tqdm
 from gsc.data.dataset import TransitionDataset
 from gsc.diffusion.schedule import CosineSchedule
 from gsc.models import checkpoint as ckpt
+from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import ClassifierConfig, SuccessClassifier, auroc
 from gsc.models.dit import ScoreNet, ScoreNetConfig
 from gsc.models.dynamics import DynamicsConfig, DynamicsModel
+from gsc.models.library import load_skill_model
 from gsc.models.skill import loss_weights, training_masks
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
@@ -52,6 +58,7 @@ class TrainConfig:
     successes: int | None = None  # use the dataset prefix with this many successes (None: all shards)
     parts: tuple[str, ...] = ("q", "dynamics", "score")  # which of the skill's models to train
     eval_every: int = 500
+    init: str | None = None  # checkpoint root: fine-tune the skill's score network from it
 
     @property
     def directory(self) -> Path:
@@ -100,8 +107,8 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
     tr = torch.as_tensor(np.flatnonzero(train_idx & ok))
     va = torch.as_tensor(np.flatnonzero(held_idx & ok))
     moves = PRIMITIVES[cfg.skill].moves
-    net_cfg = ScoreNetConfig()
-    net = ScoreNet(net_cfg)
+    net = starting_net(cfg)
+    net_cfg = net.cfg
     ema = copy.deepcopy(net).eval()
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=0.0)
     schedule = CosineSchedule()
@@ -133,6 +140,27 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
             if snapshot is not None:
                 snapshot(ema, step + 1, history)
     return ema, history
+
+
+def starting_net(cfg: TrainConfig) -> ScoreNet:
+    """A fresh network, or with `cfg.init` the skill's checkpointed one (checked as any load is)."""
+    if cfg.init is None:
+        return ScoreNet(ScoreNetConfig())
+    net = load_skill_model(cfg.skill, cfg.init).net
+    if net.cfg != ScoreNetConfig():
+        raise CheckpointError(f"{Path(cfg.init) / cfg.skill / 'score'}.json: architecture {net.cfg.to_json()} "
+                              f"is not the one this code trains ({ScoreNetConfig().to_json()})")
+    return net.float()
+
+
+def init_record(cfg: TrainConfig) -> dict:
+    """What a fine-tuned score network started from (empty for one trained from scratch)."""
+    if cfg.init is None:
+        return {}
+    config = ckpt.read_config(Path(cfg.init) / cfg.skill / "score")
+    metrics = config.get("metrics", {})
+    return {"init": {"root": cfg.init, "steps": metrics.get("total_steps", metrics.get("steps")),
+                     "data_hash": config.get("data", {}).get("hash")}}
 
 
 @torch.no_grad()
@@ -257,6 +285,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         raise ValueError(f"unknown model parts {unknown} (known: q, dynamics, score)")
     if set(cfg.parts) != {"q", "dynamics", "score"}:
         return _train_parts(cfg, data, common, progress)
+    started = init_record(cfg)  # read before anything is written: `out` may be the root it starts from
+    before = (started.get("init") or {}).get("steps") or 0
     start = time.perf_counter()
     q_net, q_hist = train_classifier(cfg, data, progress)
     q_seconds = time.perf_counter() - start
@@ -277,10 +307,10 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
 
     def save_score(net: ScoreNet, step: int, hist: dict, seconds: float) -> None:
         ckpt.save(out / "score", net, {
-            **common, "kind": "score_net", "architecture": ScoreNetConfig().to_json(), "schedule": asdict(CosineSchedule()),
+            **common, **started, "kind": "score_net", "architecture": ScoreNetConfig().to_json(), "schedule": asdict(CosineSchedule()),
             "prediction": "v", "moves": list(PRIMITIVES[cfg.skill].moves),
-            "metrics": {"steps": step, "final_train_loss": hist["train"][-1], "final_held_out_loss": hist["held_out"][-1],
-                        "training_seconds": seconds},
+            "metrics": {"steps": step, "total_steps": before + step, "final_train_loss": hist["train"][-1],
+                        "final_held_out_loss": hist["held_out"][-1], "training_seconds": seconds},
         })
 
     score_start = time.perf_counter()
@@ -293,7 +323,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist, "dynamics": dyn_hist}, indent=1) + "\n")
     report = {"skill": cfg.skill, "data": summary, "data_hash": data.digest(), "score_seconds": score_seconds,
               "q_seconds": q_seconds, "score_final_train": score_hist["train"][-1], "score_final_held_out": score_hist["held_out"][-1],
-              "dynamics_held_out_mse": dyn_hist["held_out"][-1], **q_metrics}
+              "dynamics_held_out_mse": dyn_hist["held_out"][-1], **q_metrics, **started}
     write_card(out / "card.md", cfg, report)
     return report
 
@@ -324,14 +354,18 @@ def write_card(path: Path, cfg: TrainConfig, r: dict) -> None:
     d = r["data"]
     failures = "\n".join(f"  - {k}: {v}" for k, v in d["top_failures"].items()) or "  - none"
     variants = ", ".join(f"{k}: {v}" for k, v in d["variants"].items())
+    init = r.get("init")
+    start = f" fine-tuned from `{init['root']}` (a network of {init['steps']} steps)," if init else ""
+    options = {"--lr": cfg.lr if cfg.lr != TrainConfig.lr else None, "--successes": cfg.successes, "--init": init and init["root"]}
+    made_by = "".join(f" {k} {v}" for k, v in options.items() if v is not None)
     path.write_text(f"""# {cfg.skill} skill model
 
 - Data: {d['transitions']} transitions ({d['successes']} successes, {d['transitions'] - d['successes']} failures) in {d['shards']} shards, hash `{r['data_hash']}`; variants {variants}.
 - Held out: episodes with number % 10 == 9 ({r['held_out_transitions']} transitions).
-- Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}): {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
+- Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}):{start} {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
 - Dynamics s' = f(s, a) for the CEM baselines (MLP, all transitions): {cfg.dynamics_steps} steps, held-out MSE {r['dynamics_held_out_mse']:.5f}.
 - Q(s, s') (MLP over s, s', s' - s): {cfg.q_steps} steps of batch {cfg.q_batch} in {r['q_seconds'] / 60:.1f} min. Held-out accuracy {r['held_out_accuracy']:.3f}, AUROC {r['held_out_auroc']:.3f} (successes are {r['held_out_success_fraction']:.2f} of the held-out set).
 - Most common failures in the data:
 {failures}
-- Made by: `gsc train --skill {cfg.skill} --steps {cfg.steps} --data {cfg.data}`
+- Made by: `gsc train --skill {cfg.skill} --steps {cfg.steps} --data {cfg.data}{made_by}`
 """)
