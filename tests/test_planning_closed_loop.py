@@ -3,7 +3,7 @@
 import torch
 
 from gsc.models.untrained import untrained_library
-from gsc.planning.closed_loop import run_closed_loop
+from gsc.planning.closed_loop import LoopConfig, run_closed_loop
 from gsc.planning.planner import PlanParams
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
@@ -29,3 +29,35 @@ def test_a_goal_reached_early_ends_the_run_as_a_success(world):
     assert "the goal already holds: done" in result.events[0].why and not P.failing(result.scene, task.goal)
     open_loop = run_closed_loop(*args, torch.Generator().manual_seed(0), perturb=knock_under, replan=False)
     assert open_loop.goal_reached_at is None and len(open_loop.events) == 4  # the baseline runs every step
+
+
+def test_a_goal_missed_after_the_last_step_is_re_planned_from_where_the_skeleton_runs_again(world):
+    scene = sample_scene(TASKS["constrained_packing/2"], 0)  # a rack and boxes in the workspace, the hand empty
+    skeleton, goal = ("pick(red_box)", "place(red_box, rack)"), ("on(red_box, rack)",)
+    fired = []
+
+    def undo_once(w, after, index):  # after the first placing, whatever it did, the world is put back as it began
+        if index != 1 or fired:
+            return after
+        fired.append(index)
+        w.reset(scene)
+        w.settle()
+        return w.read()
+
+    loop = LoopConfig(q_threshold=0.0, drift=10.0, max_replans=1)  # only the goal can call for a re-plan
+    result = run_closed_loop(world, scene, skeleton, goal, PlanParams(candidates=2, steps=2), untrained_library(),
+                             torch.Generator().manual_seed(0), loop, perturb=undo_once)
+    assert "the goal does not hold after the last step (on(red_box, rack))" in result.events[1].why
+    assert result.events[1].replan_from == 0 and result.replans == 1
+    assert [e.step for e in result.events[:4]] == [0, 1, 0, 1]  # the pick and the place again, on a new plan
+
+
+def test_when_re_plans_run_out_the_run_goes_on_open_loop(world):
+    task = TASKS["hook_reach/1"]
+    scene = sample_scene(task, 0)
+    loop = LoopConfig(q_threshold=2.0, max_replans=0)  # every step looks failed, and there is no re-plan to spend
+    result = run_closed_loop(world, scene, task.skeleton, task.goal, PlanParams(candidates=2, steps=2), untrained_library(),
+                             torch.Generator().manual_seed(0), loop)
+    assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]  # every step, once, as the baseline
+    assert "out of re-plans: going on with the plan, open loop" in result.events[0].why
+    assert all(e.why == "" for e in result.events[1:])  # the monitor is off from there on

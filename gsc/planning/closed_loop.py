@@ -9,11 +9,14 @@ where the plan predicted it. It re-plans
   or the world moved away from the prediction (an object more than `drift` from it: a
   perturbation);
 - from an earlier skill, when the rest of the skeleton is no longer valid from here (a
-  precondition was lost, e.g. a box knocked out of reach): the latest earlier step from which the
-  skeleton validates again.
+  precondition was lost, e.g. a box knocked out of reach), or when the last step is done and the
+  goal does not hold: the latest step from which the skeleton validates again.
 
 Before it re-plans it checks the task's goal on the observed scene: a goal that already holds (a
 push's box knocked under the rack before the push) ends the run, a success, with nothing left to do.
+When its `max_replans` are spent, the monitor stops re-planning and the run goes on with the plan
+it has, open loop, as the baseline would (a false alarm then costs nothing); it stops early only
+when no step of the skeleton can run from where the world is.
 
 `observe` (the scene after each step) and `perturb` (applied to the world after a given step, for
 the perturbation protocol) are arguments, so the same loop serves the simulator and hardware.
@@ -94,13 +97,18 @@ def q_of(library: SkillLibrary, step: Step, before: Scene, after: Scene) -> floa
         return float(library.classifiers[step.primitive](torch.as_tensor(s, dtype=torch.float32), torch.as_tensor(s2, dtype=torch.float32)))
 
 
-def monitor(steps, index: int, q: float, observed: Scene, predicted: Scene, config: LoopConfig) -> tuple[str | None, int | None]:
+def monitor(steps, index: int, q: float, observed: Scene, predicted: Scene, goal, config: LoopConfig) -> tuple[str | None, int | None]:
     """(why re-plan or None, the step to go on from or None if none can) after step `index`."""
     K = len(steps)
     if q < config.q_threshold:
         why, nxt = f"Q = {q:.2f} after {steps[index]}", index
+    elif index + 1 == K:
+        failing = P.failing(observed, goal)
+        if not failing:
+            return None, K
+        return f"the goal does not hold after the last step ({', '.join(failing)})", resume_index(steps, observed, index)
     else:
-        why, nxt = (drifted(observed, predicted, config.drift) if index + 1 < K else None), index + 1
+        why, nxt = drifted(observed, predicted, config.drift), index + 1
     if nxt < K:
         try:
             validate(steps[nxt:], observed)
@@ -126,7 +134,7 @@ def run_closed_loop(
     steps = parse(skeleton)
     result = LoopResult(False, scene)
     current, offset = plan(scene, steps, params, generator, library), 0  # offset: the step the plan starts at
-    index, executed = 0, 0
+    index, executed, monitoring = 0, 0, replan
     while index < len(steps) and executed < config.max_steps:
         step = steps[index]
         out = PRIMITIVES[step.primitive].execute(world, scene, step.args, current.actions[index - offset])
@@ -136,19 +144,22 @@ def run_closed_loop(
         result.events.append(event)
         predicted = current.predicted_scene(index - offset + 1)
         scene = observed
-        if not replan:
+        if not monitoring:
             index += 1
             continue
-        why, nxt = monitor(steps, index, event.q, observed, predicted, config)
+        why, nxt = monitor(steps, index, event.q, observed, predicted, goal, config)
         if why is None:
             index = nxt
             continue
         if not P.failing(scene, goal):
             event.why, result.goal_reached_at = why + "; the goal already holds: done", index
             break
-        if nxt is None or result.replans >= config.max_replans:
-            event.why = why + ("; no earlier step can resume" if nxt is None else "; out of re-plans")
+        if nxt is None:
+            event.why = why + "; no step of the skeleton can run from here"
             break
+        if result.replans >= config.max_replans:
+            event.why, monitoring, index = why + "; out of re-plans: going on with the plan, open loop", False, index + 1
+            continue
         result.replans += 1
         event.replan_from, event.why = nxt, why
         current, offset, index = plan(scene, steps[nxt:], params, generator, library), nxt, nxt
