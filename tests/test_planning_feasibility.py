@@ -1,4 +1,4 @@
-"""Candidate ranking's physical check: boxes interpenetrating at a predicted state."""
+"""Candidate ranking's physical checks: boxes interpenetrating at a predicted state, box grasps too wide for the fingers."""
 
 import math
 
@@ -6,10 +6,14 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.planning.feasibility import penetration, physically_possible
+from gsc.planning.feasibility import grasps_fit, penetration, physically_possible
 from gsc.planning.planner import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.primitives.pick import box_grasp_fits, width_across_fingers
+from gsc.world.robot import MAX_WIDTH
+from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
 
@@ -70,3 +74,28 @@ def test_sampled_task_scenes_are_possible_and_impossible_chains_rank_last():
     assert list(rank(np.array([[0.2], [0.9], [0.1]]), both_bad)) == [2, 1, 0]
     rolled = np.concatenate([good, bad, good])  # a rollout that fails counts against the chain
     assert list(rank(np.array([[0.9], [0.8], [0.5]]), both_bad[[2, 2, 2]], np.ones((3, 1)), rolled)) == [0, 2, 1]
+
+
+@settings(max_examples=80, deadline=None)
+@given(sizes, sizes, yaws)
+def test_a_box_grasp_fits_when_the_box_is_narrower_than_the_open_fingers(sx, sy, yaw):
+    width = width_across_fingers((sx, sy, 0.08), yaw)
+    assert min(sx, sy) - 1e-9 <= width <= math.hypot(sx, sy) + 1e-9  # between the narrow side and the diagonal
+    assert abs(width - width_across_fingers((sx, sy, 0.08), yaw + math.pi)) < 1e-9  # the fingers are symmetric
+    assert width_across_fingers((sx, sy, 0.08), 0.0) == sy and abs(width_across_fingers((sx, sy, 0.08), math.pi / 2) - sx) < 1e-9
+    assert box_grasp_fits((sx, sy, 0.08), yaw) == (width <= MAX_WIDTH - 0.01)
+
+
+def test_a_chain_whose_box_grasp_is_too_wide_ranks_last():
+    scene = sample_scene(TASKS["constrained_packing/2"], 0)
+    skeleton = parse(TASKS["constrained_packing/2"].skeleton)[:2]  # pick(red_box), place(red_box, rack)
+    pick = PRIMITIVES["pick"]
+    assert scene.get("red_box").size[:2] == (0.08, 0.055)
+    across_narrow = pick.unscale((0.0, 0.0, 0.0, 0.0))  # the fingers close across the 5.5 cm side
+    across_wide = pick.unscale((0.0, 0.0, 0.0, math.pi / 2))  # across the 8 cm side: as wide as they open
+    place = np.array([0.0, 0.0, 0.0, 1.0])  # the place's yaw at its end of the range: no grasp, not checked
+    actions = np.stack([np.stack([across_wide, place]), np.stack([across_narrow, place])])
+    assert list(grasps_fit(skeleton, scene, actions)) == [False, True]
+    s = E.normalize(E.encode(scene))
+    states = np.stack([np.stack([s, s, s])] * 2)
+    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), states, grasps=grasps_fit(skeleton, scene, actions))) == [1, 0]

@@ -1,4 +1,5 @@
-"""Physical sanity of predicted chains: solid parts that interpenetrate at a predicted state.
+"""Physical sanity of predicted chains: solid parts that interpenetrate at a predicted state, and
+box grasps the open fingers cannot straddle.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
@@ -7,6 +8,12 @@ last. The solid parts are the boxes' footprints and the hook's two bars (`gsc.wo
 as oriented rectangles (separating-axis test); two parts count only when their vertical extents
 overlap too (a box on the rack top does not collide with one on the table beneath it, nor a held
 hook with what it passes over).
+
+The grasp check reads only a chain's actions and the boxes' sizes: a pick turned so that the box
+is wider across the fingers than they open, less a centimetre (`gsc.world.primitives.pick`), is
+one a chain can be drawn to by what comes after it, and it spoils that: in the pick data such
+grasps mostly fail, and when one holds the box is tipped and wedged in the hand, and the place
+that follows cannot let go of it.
 """
 
 from __future__ import annotations
@@ -17,7 +24,9 @@ from gsc.world import encoding as E
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
-from gsc.world.scene import SceneObject
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.primitives.pick import box_grasp_fits
+from gsc.world.scene import Scene, SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
 # The hook's bars in its own frame, (centre x, centre y, half extent along x, along y), from the
@@ -82,3 +91,15 @@ def physically_possible(states: np.ndarray, clearance: float = -0.005) -> np.nda
     (the default tolerates 5 mm of overlap: predicted states are not exact, and a pulled box rests
     against the hook)."""
     return penetration(states) <= -clearance
+
+
+def grasps_fit(skeleton, scene: Scene, actions: np.ndarray) -> np.ndarray:
+    """(N,) True where every pick of a box in the chain has the open fingers straddle it; actions
+    (N, K, A) normalised, the skeleton's steps parsed, sizes from `scene`."""
+    fits = np.ones(actions.shape[0], dtype=bool)
+    pick = PRIMITIVES["pick"]
+    for k, step in enumerate(skeleton):
+        o = scene.get(step.args[0]) if step.primitive == "pick" else None
+        if o is not None and o.kind == "box":
+            fits &= np.array([box_grasp_fits(o.size, pick.scale(a)[3]) for a in actions[:, k]])
+    return fits

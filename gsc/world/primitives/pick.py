@@ -25,6 +25,20 @@ from gsc.world.symbolic import SymbolicState
 MIN_TOOL_Z = 0.012  # the fingertips sit 7 mm below the tool point: keep them off the table
 FINGER_DEPTH = 0.025  # the heuristic closes the fingers this far below an object's top
 LIFTED_Z = 0.25  # a picked object must end at least this high
+FINGER_CLEARANCE = 0.01  # a box grasp wants the open fingers this much wider than the box across them
+
+
+def width_across_fingers(size, yaw: float) -> float:
+    """A box's width between the fingers when the gripper is turned by `yaw` relative to it (at 0
+    they close along the box's y axis)."""
+    return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
+
+
+def box_grasp_fits(size, yaw: float) -> bool:
+    """Whether the open fingers straddle the box at that yaw with room to spare. In the pick data a
+    wider grasp mostly fails, and when it holds, the fingers have tipped the box into the hand,
+    where it stays wedged when they open to set it down."""
+    return width_across_fingers(size, yaw) <= MAX_WIDTH - FINGER_CLEARANCE
 
 
 class Pick(Primitive):
@@ -74,7 +88,7 @@ class Pick(Primitive):
     def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
         grasp = self.grasp_pose(scene, args[0], physical)
         above = at_height(grasp, O.LIFT_Z)
-        width = self._width(scene.get(args[0]).size, physical[3])
+        width = width_across_fingers(scene.get(args[0]).size, physical[3])
         cmds = [
             Gripper("open", MAX_WIDTH),
             *travel(scene, above),
@@ -83,11 +97,6 @@ class Pick(Primitive):
             Move(above, RETREAT),
         ]
         return MotionScript(self.name, tuple(args), tuple(cmds))
-
-    @staticmethod
-    def _width(size, yaw: float) -> float:
-        """The object's width between the fingers (they close along the object's y turned by yaw)."""
-        return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
 
     def may_touch(self, args) -> set[str]:
         return {args[0]}
@@ -114,7 +123,7 @@ class Pick(Primitive):
         if o.kind == "hook":
             candidates = [(x, O.HOOK_HANDLE_Y, 0.0) for x in HOOK_GRASP_XS]
         else:
-            candidates = [(0.0, 0.0, yaw) for yaw in (0.0, math.pi / 2) if self._width(o.size, yaw) <= MAX_WIDTH - 0.01]
+            candidates = [(0.0, 0.0, yaw) for yaw in (0.0, math.pi / 2) if box_grasp_fits(o.size, yaw)]
             candidates = candidates or [(0.0, 0.0, 0.0 if o.size[1] <= o.size[0] else math.pi / 2)]
         # enough room is enough: among grasps with HAND_ROOM to spare, the preferred point (yaw 0 for a box)
         best = max(candidates, key=lambda c: (min(self._hand_room(scene, args[0], c, z), HAND_ROOM), -abs(c[0] - HOOK_GRASP_PREFERRED) - abs(c[2])))
