@@ -11,9 +11,10 @@ from gsc.diffusion.known import Known
 from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
-from gsc.planning.feasibility import physically_possible
+from gsc.planning.feasibility import clear_places, grasps_fit, physically_possible
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
+from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
 
@@ -80,12 +81,19 @@ def test_plan_shapes_determinism_and_known_dims(library):
     assert np.allclose(a.states[0], E.normalize(E.encode(scene)), atol=1e-6)  # the start state is exact
     assert sorted(a.ranking.tolist()) == list(range(5))
     rollout_s, rollout_q = rollout(build(scene, task.skeleton, [0.5] * K), library, torch.as_tensor(a.candidate_actions))
-    possible = physically_possible(a.candidate_states) & physically_possible(rollout_s.numpy().reshape(a.candidate_states.shape))
-    key = np.prod(a.candidate_scores, axis=1) * np.prod(rollout_q.numpy(), axis=1) * possible
-    assert np.all(np.diff(key[a.ranking]) <= 1e-9)  # by Q on the chain times Q along the rollout, impossible ones last
+    steps = parse(task.skeleton)
+
+    def checks_passed(p, *more):
+        motions = grasps_fit(steps, scene, p.candidate_actions) + clear_places(steps, scene, p.candidate_actions, p.candidate_states)
+        return motions + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
+
+    def ranked(ranking, passed, q):  # most checks passed first, then by Q
+        return all(passed[i] > passed[j] or (passed[i] == passed[j] and q[i] >= q[j] - 1e-9) for i, j in zip(ranking, ranking[1:]))
+
+    q = np.prod(a.candidate_scores, axis=1) * np.prod(rollout_q.numpy(), axis=1)  # Q on the chain times Q along the rollout
+    assert ranked(a.ranking, checks_passed(a, rollout_s.numpy().reshape(a.candidate_states.shape)), q)
     c = plan(scene, task.skeleton, replace(params, rollout_check=False), torch.Generator().manual_seed(1), library)
-    key = np.prod(c.candidate_scores, axis=1) * physically_possible(c.candidate_states)
-    assert np.all(np.diff(key[c.ranking]) <= 1e-9)  # ... or by Q on the chain alone
+    assert ranked(c.ranking, checks_passed(c), np.prod(c.candidate_scores, axis=1))  # ... or Q on the chain alone
     assert a.predicted_scene(K).names == scene.names
 
 

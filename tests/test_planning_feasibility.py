@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.planning.feasibility import grasps_fit, penetration, physically_possible
+from gsc.planning.feasibility import clear_places, grasps_fit, penetration, physically_possible
 from gsc.planning.planner import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
@@ -98,4 +98,21 @@ def test_a_chain_whose_box_grasp_is_too_wide_ranks_last():
     assert list(grasps_fit(skeleton, scene, actions)) == [False, True]
     s = E.normalize(E.encode(scene))
     states = np.stack([np.stack([s, s, s])] * 2)
-    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), states, grasps=grasps_fit(skeleton, scene, actions))) == [1, 0]
+    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), states, motions=grasps_fit(skeleton, scene, actions))) == [1, 0]
+
+
+def test_a_place_onto_an_empty_rack_is_clear_and_one_onto_a_standing_box_is_not():
+    pick, place = PRIMITIVES["pick"], PRIMITIVES["place"]
+    skeleton = parse(("pick(red_box)", "place(red_box, rack)"))
+    grasp = pick.unscale((0.0, 0.0, 0.0, 0.0))
+    empty = sample_scene(TASKS["constrained_packing/2"], 0)  # the rack is empty; the boxes on the table stand below its top
+    centre = place.params_at(empty, "rack", 0.0, 0.0, 0.01, 0.0)
+    states = np.zeros((1, 3, E.ROWS, E.F))  # only pulls and pushes read the predicted states
+    assert clear_places(skeleton, empty, np.array([[grasp, centre]]), states)[0] == 1.0
+    crowded = sample_scene(TASKS["constrained_packing/1"], 0)  # the blue box already stands on the rack
+    rack, blue = crowded.get("rack"), crowded.get("blue_box")
+    x, y, _ = rack.pose.inverse().transform(blue.pose.position)  # where the blue box is, in the rack's frame
+    onto_blue = place.params_at(crowded, "rack", x, y, 0.01, 0.0)
+    assert clear_places(skeleton, crowded, np.array([[grasp, onto_blue]]), states)[0] == 0.0
+    no_place = parse(("pick(red_box)",))
+    assert clear_places(no_place, crowded, np.array([[grasp]]), states[:, :2])[0] == 1.0  # nothing to check

@@ -14,6 +14,17 @@ is wider across the fingers than they open, less a centimetre (`gsc.world.primit
 one a chain can be drawn to by what comes after it, and it spoils that: in the pick data such
 grasps mostly fail, and when one holds the box is tipped and wedged in the hand, and the place
 that follows cannot let go of it.
+
+The hand check follows each candidate's actions through the chain: a pick fixes where the object
+sits in the hand (objects do not slip), a place where it goes, and so where the hand comes down to
+let go; a pull or push moves things where the chain predicts. A place is clear when the hand's
+body and its open fingers (`gsc.world.primitives.pick.hand_levels`) and the object it sets down,
+seen from above, keep `HAND_CLEARANCE` from every object that reaches higher than their lowest
+points. In the planner's
+own constrained_packing/1 plans (40 trials, 81 places executed), places within 1 cm hit a
+neighbour on the way down 29 times in 32, those 1-3 cm away 5 in 13, those further 1 in 36. A
+chain is credited with the fraction of its places that are clear: in packing four boxes few
+chains have them all.
 """
 
 from __future__ import annotations
@@ -25,10 +36,12 @@ from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.primitives.pick import box_grasp_fits
+from gsc.world import footprint as F
+from gsc.world.primitives.pick import box_grasp_fits, hand_levels
 from gsc.world.scene import Scene, SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
+HAND_CLEARANCE = 0.02  # m, between the hand letting go and anything that reaches up to it
 # The hook's bars in its own frame, (centre x, centre y, half extent along x, along y), from the
 # predicates' solid parts of a hook at the origin.
 _HOOK_BARS = tuple(
@@ -103,3 +116,29 @@ def grasps_fit(skeleton, scene: Scene, actions: np.ndarray) -> np.ndarray:
         if o is not None and o.kind == "box":
             fits &= np.array([box_grasp_fits(o.size, pick.scale(a)[3]) for a in actions[:, k]])
     return fits
+
+
+def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's places whose hand, letting go, keeps `HAND_CLEARANCE` from
+    everything that reaches up to it (1 for a chain without places); actions (N, K, A)
+    normalised, states (N, K + 1, rows, F) the predicted canonical states."""
+    places = [k for k, step in enumerate(skeleton) if step.primitive == "place"]
+    clear = np.zeros(actions.shape[0])
+    for n in range(actions.shape[0]):
+        current, in_hand = scene, scene.grasp.offset if scene.grasp else None  # the object's pose in the tool frame
+        for k, step in enumerate(skeleton):
+            prim = PRIMITIVES[step.primitive]
+            if step.primitive == "pick":
+                tool = prim.grasp_pose(current, step.args[0], prim.scale(actions[n, k]))
+                in_hand = tool.inverse() * current.get(step.args[0]).pose
+            elif step.primitive == "place" and in_hand is not None:
+                obj, target = step.args
+                pose = prim.object_pose(current, obj, target, prim.scale(actions[n, k]))
+                current, in_hand, tool = current.with_pose(obj, pose), None, pose * in_hand.inverse()
+                placed = current.get(obj)
+                levels = hand_levels(tool) + [(r, P.bottom_z(placed)) for r in P.shapes(placed)]
+                clear[n] += all(min(F.distance(part, r) for r in P.shapes(o)) >= HAND_CLEARANCE
+                                for part, bottom in levels for o in current.objects if o.name not in (obj, target) and P.top_z(o) > bottom)
+            else:
+                current = E.decode(states[n, k + 1], scene)
+    return clear / len(places) if places else np.ones(actions.shape[0])

@@ -26,7 +26,7 @@ from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
-from gsc.planning.feasibility import grasps_fit, physically_possible
+from gsc.planning.feasibility import clear_places, grasps_fit, physically_possible
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
@@ -190,12 +190,12 @@ def plan(
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
     actions = action_tensor.numpy()
-    grasps = grasps_fit(problem.skeleton, scene, actions)
+    motions = grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, states)
     if params.rollout_check:
         r_states, r_scores = rollout(problem, library, action_tensor)
-        ranking = rank(scores, states, r_scores.numpy(), r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), grasps)
+        ranking = rank(scores, states, r_scores.numpy(), r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), motions)
     else:
-        ranking = rank(scores, states, grasps=grasps)
+        ranking = rank(scores, states, motions=motions)
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
@@ -204,18 +204,19 @@ def plan(
 
 
 def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,
-         rollout_states: np.ndarray | None = None, grasps: np.ndarray | None = None) -> np.ndarray:
+         rollout_states: np.ndarray | None = None, motions: np.ndarray | None = None) -> np.ndarray:
     """Candidates best first: first by how many of the physical checks they pass (the predicted
-    states; when given, the rollout of their actions and whether their box grasps fit), then by
-    the product of their Q scores (on both). Among candidates that fail the same checks Q still
-    decides; ties keep sampling order."""
+    states; when given, the rollout of their actions, and `motions`: the checks of their motions,
+    one for box grasps that fit and the fraction of places whose hand keeps clear), then by the
+    product of their Q scores (on both). Among candidates that fail the same checks Q still decides; ties
+    keep sampling order."""
     q = np.prod(scores, axis=1)
     passed = physically_possible(states).astype(int)
     if rollout_scores is not None:
         q = q * np.prod(rollout_scores, axis=1)
         passed = passed + physically_possible(rollout_states)
-    if grasps is not None:
-        passed = passed + grasps
+    if motions is not None:
+        passed = passed + motions
     return np.lexsort((-q, -passed))
 
 

@@ -22,7 +22,8 @@ from gsc.world.scene import Scene
 from gsc.world.sim import Record
 from gsc.world.symbolic import SymbolicState
 
-MIN_TOOL_Z = 0.012  # the fingertips sit 7 mm below the tool point: keep them off the table
+FINGERTIP_DROP = 0.007  # the fingertips sit this far below the tool point ...
+MIN_TOOL_Z = 0.012  # ... so the tool point stays this high, to keep them off the table
 FINGER_DEPTH = 0.025  # the heuristic closes the fingers this far below an object's top
 LIFTED_Z = 0.25  # a picked object must end at least this high
 FINGER_CLEARANCE = 0.01  # a box grasp wants the open fingers this much wider than the box across them
@@ -131,8 +132,7 @@ class Pick(Primitive):
 
     def _hand_room(self, scene: Scene, obj: str, grasp, z: float) -> float:
         """Distance from the hand's footprint at this grasp to the nearest other object."""
-        pose = self.grasp_pose(scene, obj, np.array([*grasp[:2], z, grasp[2]]))
-        hand = F.Rect(tuple(pose.position[:2]), (HAND_HALF_DEPTH, HAND_HALF_SPAN), heading(pose.orientation))
+        hand = hand_footprint(self.grasp_pose(scene, obj, np.array([*grasp[:2], z, grasp[2]])))
         others = [o for o in scene.objects if o.name != obj and not P.on(scene, o.name, obj)]
         return min((min(F.distance(hand, r) for r in P.shapes(o)) for o in others), default=1.0)
 
@@ -145,3 +145,20 @@ HOOK_GRASP_PREFERRED = 0.0
 HAND_HALF_SPAN = 0.105  # the Panda hand seen from above: 0.21 m along the finger axis ...
 HAND_HALF_DEPTH = 0.03  # ... by 0.06 m across it
 HAND_ROOM = 0.03  # clearance around the hand that counts as enough
+
+
+PALM_ABOVE_TIPS = 0.05  # the hand's body starts this far above the fingertips ...
+FINGER_HALF = 0.012  # ... below it only the fingers, about 2.4 cm square each
+
+
+def hand_footprint(tool: Pose) -> F.Rect:
+    """The hand seen from above, at a tool pose pointing straight down."""
+    return F.Rect(tuple(tool.position[:2]), (HAND_HALF_DEPTH, HAND_HALF_SPAN), heading(tool.orientation))
+
+
+def hand_levels(tool: Pose) -> list[tuple[F.Rect, float]]:
+    """What of the hand reaches how low, at a tool pose pointing straight down: (footprint seen from
+    above, its lowest z) for the body and for the open fingers."""
+    tips = float(tool.position[2]) - FINGERTIP_DROP
+    fingers = F.Rect(tuple(tool.position[:2]), (FINGER_HALF, MAX_WIDTH / 2 + FINGER_HALF), heading(tool.orientation))
+    return [(hand_footprint(tool), tips + PALM_ABOVE_TIPS), (fingers, tips)]
