@@ -1,5 +1,5 @@
-"""Physical sanity of predicted chains: solid parts that interpenetrate at a predicted state, and
-box grasps the open fingers cannot straddle.
+"""Physical sanity of candidate chains: solid parts that interpenetrate at a predicted state, box
+grasps the open fingers cannot straddle, and places whose hand comes down on a neighbour.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
@@ -20,11 +20,10 @@ sits in the hand (objects do not slip), a place where it goes, and so where the 
 let go; a pull or push moves things where the chain predicts. A place is clear when the hand's
 body and its open fingers (`gsc.world.primitives.pick.hand_levels`) and the object it sets down,
 seen from above, keep `HAND_CLEARANCE` from every object that reaches higher than their lowest
-points. In the planner's
-own constrained_packing/1 plans (40 trials, 81 places executed), places within 1 cm hit a
-neighbour on the way down 29 times in 32, those 1-3 cm away 5 in 13, those further 1 in 36. A
-chain is credited with the fraction of its places that are clear: in packing four boxes few
-chains have them all.
+points. In the planner's own constrained_packing/1 plans (40 trials, 81 places executed), places
+whose hand came within 1 cm of such an object hit a neighbour on the way down 29 times in 32,
+those 1-3 cm away 5 in 13, those further 1 in 36. A chain is credited with the fraction of its
+places that are clear: in packing four boxes few chains have them all.
 """
 
 from __future__ import annotations
@@ -32,11 +31,11 @@ from __future__ import annotations
 import numpy as np
 
 from gsc.world import encoding as E
+from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES
-from gsc.world import footprint as F
 from gsc.world.primitives.pick import box_grasp_fits, hand_levels
 from gsc.world.scene import Scene, SceneObject
 

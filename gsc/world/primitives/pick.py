@@ -145,8 +145,6 @@ HOOK_GRASP_PREFERRED = 0.0
 HAND_HALF_SPAN = 0.105  # the Panda hand seen from above: 0.21 m along the finger axis ...
 HAND_HALF_DEPTH = 0.03  # ... by 0.06 m across it
 HAND_ROOM = 0.03  # clearance around the hand that counts as enough
-
-
 PALM_ABOVE_TIPS = 0.05  # the hand's body starts this far above the fingertips ...
 FINGER_HALF = 0.012  # ... below it only the fingers, about 2.4 cm square each
 
