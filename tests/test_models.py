@@ -96,6 +96,9 @@ def test_fine_tuning_from_a_missing_checkpoint_writes_nothing(trained, tmp_path)
     with pytest.raises(CheckpointError, match="no checkpoint config"):
         train(dataclasses.replace(cfg, out=str(tmp_path / "out"), init=str(tmp_path / "nowhere")), progress=False)
     assert not list((tmp_path / "out").rglob("*.safetensors"))
+    with pytest.raises(ValueError, match="init fine-tunes the score network"):
+        train(dataclasses.replace(cfg, out=str(tmp_path / "out"), init=cfg.out, parts=("q",)), progress=False)
+    assert not list((tmp_path / "out").rglob("*.safetensors"))
 
 
 def test_weights_file_holds_no_pickle(trained):

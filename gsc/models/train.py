@@ -284,6 +284,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     if unknown:
         raise ValueError(f"unknown model parts {unknown} (known: q, dynamics, score)")
     if set(cfg.parts) != {"q", "dynamics", "score"}:
+        if cfg.init is not None:
+            raise ValueError(f"init fine-tunes the score network, which parts {list(cfg.parts)} leave out")
         return _train_parts(cfg, data, common, progress)
     started = init_record(cfg)  # read before anything is written: `out` may be the root it starts from
     before = (started.get("init") or {}).get("steps") or 0
