@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from gsc.data.collect import CollectConfig, collect
+from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import auroc
 from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
@@ -91,10 +92,16 @@ def test_fine_tuning_starts_from_the_checkpoint_and_says_so(trained, tmp_path):
     assert f"fine-tuned from `{cfg.out}` (a network of {cfg.steps} steps)" in card and f"--init {cfg.out}" in card
 
 
-def test_fine_tuning_from_a_missing_checkpoint_writes_nothing(trained, tmp_path):
+def test_fine_tuning_from_a_bad_start_writes_nothing(trained, tmp_path):
     cfg, _ = trained
     with pytest.raises(CheckpointError, match="no checkpoint config"):
         train(dataclasses.replace(cfg, out=str(tmp_path / "out"), init=str(tmp_path / "nowhere")), progress=False)
+    assert not list((tmp_path / "out").rglob("*.safetensors"))
+    config = json.loads((cfg.directory / "score.json").read_text())  # a checkpoint of another architecture is refused as early
+    deeper = ScoreNet(ScoreNetConfig(depth=2))
+    ckpt.save(tmp_path / "other" / "pick" / "score", deeper, {**config, "architecture": deeper.cfg.to_json()})
+    with pytest.raises(CheckpointError, match="is not the one this code trains"):
+        train(dataclasses.replace(cfg, out=str(tmp_path / "out"), init=str(tmp_path / "other")), progress=False)
     assert not list((tmp_path / "out").rglob("*.safetensors"))
     with pytest.raises(ValueError, match="init fine-tunes the score network"):
         train(dataclasses.replace(cfg, out=str(tmp_path / "out"), init=cfg.out, parts=("q",)), progress=False)

@@ -96,8 +96,10 @@ def _batch_loss(net, schedule, s, a, s2, moves, gen, cfg_net: ScoreNetConfig):
     return ((v - v_target) ** 2 * w).sum(-1).mean()
 
 
-def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True, snapshot=None) -> tuple[ScoreNet, dict]:
-    """Train on the successes; `snapshot(ema, step, history)` is called at every evaluation point."""
+def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True, snapshot=None,
+                net: ScoreNet | None = None) -> tuple[ScoreNet, dict]:
+    """Train `net` (default: `starting_net(cfg)`) on the successes; `snapshot(ema, step, history)`
+    is called at every evaluation point."""
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     train_idx, held_idx = split(data)
@@ -107,7 +109,7 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
     tr = torch.as_tensor(np.flatnonzero(train_idx & ok))
     va = torch.as_tensor(np.flatnonzero(held_idx & ok))
     moves = PRIMITIVES[cfg.skill].moves
-    net = starting_net(cfg)
+    net = starting_net(cfg) if net is None else net
     net_cfg = net.cfg
     ema = copy.deepcopy(net).eval()
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=0.0)
@@ -287,7 +289,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         if cfg.init is not None:
             raise ValueError(f"init fine-tunes the score network, which parts {list(cfg.parts)} leave out")
         return _train_parts(cfg, data, common, progress)
-    started = init_record(cfg)  # read before anything is written: `out` may be the root it starts from
+    # loaded and checked before anything is written: `out` may be the root it starts from
+    started, first = init_record(cfg), starting_net(cfg)
     before = (started.get("init") or {}).get("steps") or 0
     start = time.perf_counter()
     q_net, q_hist = train_classifier(cfg, data, progress)
@@ -317,7 +320,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
 
     score_start = time.perf_counter()
     score_net, score_hist = train_score(
-        cfg, data, progress, snapshot=lambda net, step, hist: save_score(net, step, hist, time.perf_counter() - score_start)
+        cfg, data, progress, snapshot=lambda net, step, hist: save_score(net, step, hist, time.perf_counter() - score_start),
+        net=first,
     )
     score_seconds = time.perf_counter() - score_start
     save_score(score_net, cfg.steps, score_hist, score_seconds)
