@@ -31,7 +31,6 @@ from __future__ import annotations
 import numpy as np
 
 from gsc.world import encoding as E
-from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
@@ -136,7 +135,7 @@ def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray
                 current, in_hand, tool = current.with_pose(obj, pose), None, pose * in_hand.inverse()
                 placed = current.get(obj)
                 levels = hand_levels(tool) + [(r, P.bottom_z(placed)) for r in P.shapes(placed)]
-                clear[n] += all(min(F.distance(part, r) for r in P.shapes(o)) >= HAND_CLEARANCE
+                clear[n] += all(P.distance_to(part, o) >= HAND_CLEARANCE
                                 for part, bottom in levels for o in current.objects if o.name not in (obj, target) and P.top_z(o) > bottom)
             else:
                 current = E.decode(states[n, k + 1], scene)

@@ -208,8 +208,8 @@ def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | No
     """Candidates best first: first by how many of the physical checks they pass (the predicted
     states; when given, the rollout of their actions, and `motions`: the checks of their motions,
     one for box grasps that fit and the fraction of places whose hand keeps clear), then by the
-    product of their Q scores (on both). Among candidates that fail the same checks Q still decides; ties
-    keep sampling order."""
+    product of their Q scores (on both). Among candidates that fail the same checks Q still
+    decides; ties keep sampling order."""
     q = np.prod(scores, axis=1)
     passed = physically_possible(states).astype(int)
     if rollout_scores is not None:

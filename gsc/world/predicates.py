@@ -46,9 +46,14 @@ def shapes(o: SceneObject) -> list[F.Rect]:
     return out
 
 
+def distance_to(rect: F.Rect, o: SceneObject) -> float:
+    """The distance from a footprint to an object's solid parts seen from above (0 when they overlap)."""
+    return min(F.distance(rect, q) for q in shapes(o))
+
+
 def clearance(a: SceneObject, b: SceneObject) -> float:
     """The distance between two objects' solid parts seen from above (0 when they overlap)."""
-    return min(F.distance(p, q) for p in shapes(a) for q in shapes(b))
+    return min(distance_to(p, b) for p in shapes(a))
 
 
 def overlaps(a: SceneObject, b: SceneObject) -> bool:

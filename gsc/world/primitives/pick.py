@@ -134,7 +134,7 @@ class Pick(Primitive):
         """Distance from the hand's footprint at this grasp to the nearest other object."""
         hand = hand_footprint(self.grasp_pose(scene, obj, np.array([*grasp[:2], z, grasp[2]])))
         others = [o for o in scene.objects if o.name != obj and not P.on(scene, o.name, obj)]
-        return min((min(F.distance(hand, r) for r in P.shapes(o)) for o in others), default=1.0)
+        return min((P.distance_to(hand, o) for o in others), default=1.0)
 
 
 # Where along the handle (hook frame x) the heuristic grasps: not past x = 0.03, because in a pull the
