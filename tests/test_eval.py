@@ -5,6 +5,8 @@ import json
 import pytest
 
 from gsc.eval.evaluate import EvalConfig, evaluate, trial_seed
+from gsc.eval.gamma_examples import make_examples
+from gsc.world.tasks import get
 from gsc.eval.report import build, markdown
 
 
@@ -21,6 +23,12 @@ def test_two_trial_evaluation(tmp_path, tiny_models, planner):
         assert r["success"] or r["reason"]
     if planner == "gsc":
         assert all(1 <= r["attempts"] <= 2 for r in report["trials"]) and "best_of_k_success" in summary
+        steps = len(get("hook_reach/1").skeleton)
+        for r in report["trials"]:  # one error per step that succeeded, from the predicted states to the reached ones
+            done = steps if r["failed_step"] is None else r["failed_step"] - 1
+            assert len(r["prediction_error_cm"]) == done and all(e >= 0.0 for e in r["prediction_error_cm"])
+            assert isinstance(r["predicted_goal"], bool)
+        assert 0.0 <= summary["predicted_goal"] <= 1.0
     saved = json.loads(out.read_text())
     assert saved["summary"] == summary
     again = evaluate(config, progress=False)  # same seeds, same results
@@ -63,3 +71,18 @@ def test_a_bf16_evaluation_records_its_precision_and_a_bad_one_is_refused(tmp_pa
     assert report["config"]["precision"] == "bf16" and report["summary"]["trials"] == 1
     with pytest.raises(ValueError, match="precision must be one of"):
         EvalConfig(task="hook_reach/1", precision="fp16")
+
+
+def test_the_gamma_examples_are_chosen_replayed_and_drawn(tmp_path):
+    files = {}
+    for gamma in (0.0, 1.0):  # the shipped models, so that first steps succeed and there are errors to rank by
+        files[gamma] = tmp_path / f"gamma_{gamma:.2f}.json"
+        evaluate(EvalConfig(task="hook_reach/2", trials=4, plan={"candidates": 4, "steps": 4, "gamma": gamma}, best_of=1,
+                            out=str(files[gamma])), progress=False)
+    summary = make_examples(EvalConfig(task="hook_reach/2"), {"hook_reach/2": files}, tmp_path / "gamma")
+    assert summary and set(summary) <= {"hallucination", "myopic"}
+    for example in summary.values():
+        assert example["replayed_failed_step"] == example["failed_step"]  # planned again, the same plan came out
+        assert example["prediction_error_cm"]
+    assert json.loads((tmp_path / "gamma" / "examples.json").read_text()) == summary
+    assert (tmp_path / "gamma" / "examples.png").stat().st_size > 10_000

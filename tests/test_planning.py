@@ -83,8 +83,9 @@ def test_plan_shapes_determinism_and_known_dims(library):
     rollout_s, rollout_q = rollout(build(scene, task.skeleton, [0.5] * K), library, torch.as_tensor(a.candidate_actions))
     steps = parse(task.skeleton)
 
-    def checks_passed(p, *more):
-        motions = grasps_fit(steps, scene, p.candidate_actions) + clear_places(steps, scene, p.candidate_actions, p.candidate_states)
+    def checks_passed(p, *more):  # more: the rollout's states, which then say where strokes leave things
+        moved = more[0] if more else p.candidate_states
+        motions = grasps_fit(steps, scene, p.candidate_actions) + clear_places(steps, scene, p.candidate_actions, moved)
         return motions + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
 
     def ranked(ranking, passed, q):  # most checks passed first, then by Q

@@ -1,4 +1,5 @@
-"""Candidate ranking's physical checks: boxes interpenetrating at a predicted state, box grasps too wide for the fingers."""
+"""Candidate ranking's physical checks: boxes interpenetrating at a predicted state, box grasps too wide for the fingers,
+places whose hand comes down on a neighbour, strokes that sweep one."""
 
 import math
 
@@ -6,7 +7,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.planning.feasibility import clear_places, grasps_fit, penetration, physically_possible
+from gsc.eval.evaluate import trial_seed
+from gsc.planning.feasibility import clear_places, clear_strokes, grasps_fit, penetration, physically_possible
 from gsc.planning.planner import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
@@ -116,3 +118,15 @@ def test_a_place_onto_an_empty_rack_is_clear_and_one_onto_a_standing_box_is_not(
     assert clear_places(skeleton, crowded, np.array([[grasp, onto_blue]]), states)[0] == 0.0
     no_place = parse(("pick(red_box)",))
     assert clear_places(no_place, crowded, np.array([[grasp]]), states[:, :2])[0] == 1.0  # nothing to check
+
+
+def test_a_pull_whose_hand_sweeps_the_blue_box_is_not_clear_and_the_turned_one_is():
+    pick, pull = PRIMITIVES["pick"], PRIMITIVES["pull"]
+    scene = sample_scene(TASKS["hook_reach/2"], trial_seed(0, 3))  # the blue box stands beside the yellow box's way in
+    skeleton = parse(("pick(hook)", "pull(yellow_box, hook)"))
+    grasp = pick.heuristic(scene, ("hook",), np.random.default_rng(0))
+    square, turned = (pull.unscale(pull.stroke(scene, ("yellow_box", "hook"), math.radians(t))) for t in (0, -30))
+    actions = np.array([[grasp, square], [grasp, turned]])
+    states = np.repeat(E.normalize(E.encode(scene))[None, None], 3, axis=1).repeat(2, axis=0)  # where the stroke leaves the box
+    assert list(clear_strokes(skeleton, scene, actions, states)) == [0.0, 1.0]
+    assert list(clear_strokes(skeleton[:1], scene, actions[:, :1], states[:, :2])) == [1.0, 1.0]  # no stroke to check

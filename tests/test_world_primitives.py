@@ -5,11 +5,13 @@ import math
 import numpy as np
 import pytest
 
+from gsc.eval.evaluate import trial_seed
 from gsc.world import predicates as P
 from gsc.world.motion import MotionScript
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES, PrimitiveError
 from gsc.world.scene import Scene, make_object, resting_pose
+from gsc.world.tasks import TASKS, sample_scene
 
 PICK, PLACE, PULL, PUSH = (PRIMITIVES[n] for n in ("pick", "place", "pull", "push"))
 
@@ -116,3 +118,30 @@ def test_scale_maps_the_reference_ranges():
     assert np.allclose(PICK.scale([-1, 1, 0, 1]), [-0.2, 0.1, 0.0, 3 * math.pi / 4])
     p = np.array([0.3, -0.2, 0.9, -0.5])
     assert np.allclose(PICK.unscale(PICK.scale(p)), p)
+
+
+def test_pull_turns_the_hook_when_a_square_stroke_would_sweep_a_bystander(world):
+    # hook_reach/2's fourth trial: the blue box stands beside the yellow box's way in, where the
+    # handle and the hand across it pass in a square pull
+    scene = sample_scene(TASKS["hook_reach/2"], trial_seed(0, 3))
+    held = run(world, PICK, scene, ("hook",))
+    args = ("yellow_box", "hook")
+    square = PULL.stroke(held.scene, args, 0.0)
+    assert PULL.clearance(held.scene, args, square) < 0.005
+    out = run(world, PULL, held.scene, args, PULL.unscale(square))
+    assert not out.success and "blue_box" in out.reason
+    chosen = PULL.scale(PULL.heuristic(held.scene, args, np.random.default_rng(0)))
+    assert chosen[3] != 0.0 and PULL.clearance(held.scene, args, chosen) > PULL.clearance(held.scene, args, square)
+    out = run(world, PULL, held.scene, args)
+    assert out.success, out.reason
+
+
+def test_a_stroke_over_open_table_is_clear_and_one_through_a_box_is_not(world):
+    held = run(world, PICK, Scene((polar("yellow_box", 0.73, 0.3), at("hook", 0.42, -0.1))), ("hook",)).scene
+    args = ("yellow_box", "hook")
+    stroke = PULL.stroke(held, args, 0.0)
+    assert PULL.clearance(held, args, stroke) == math.inf  # nothing else on the table
+    in_the_way = held.with_objects(held.objects + (polar("red_box", 0.55, 0.3),))  # on the box's way in
+    assert PULL.clearance(in_the_way, args, stroke) == 0.0
+    far = held.with_objects(held.objects + (polar("red_box", 0.55, -0.6),))
+    assert 0.1 < PULL.clearance(far, args, stroke) < math.inf

@@ -29,6 +29,7 @@ from gsc.execution.sim import SimExecutor
 from gsc.models.library import SkillLibrary, resolve_precision
 from gsc.runner import LocalRunner
 from gsc.world import predicates as P
+from gsc.world.primitives import PRIMITIVES
 from gsc.world.sim import TableWorld
 from gsc.world.tasks import get, sample_scene
 
@@ -78,16 +79,37 @@ def trial_seed(seed: int, i: int) -> int:
     return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
 
 
-def _execute(world: TableWorld, task, scene, skeleton, actions) -> dict:
+def _execute(world: TableWorld, task, scene, skeleton, actions, predicted=None) -> dict:
+    """Run a plan's actions; with `predicted` (the Plan they come from) also say how far its
+    predicted states were from the ones reached (`prediction_errors`) and whether its predicted end
+    meets the goal."""
     result = SimExecutor(world).run(scene, skeleton, actions)
     goal_failures = P.failing(result.scene, task.goal) if result.success else []
     failure = result.first_failure
-    return {
+    out = {
         "success": bool(result.success and not goal_failures),
         "failed_step": None if failure is None else failure.index + 1,
         "failed_primitive": None if failure is None else failure.step.primitive,
         "reason": (failure.reason if failure else ("goal not met: " + ", ".join(goal_failures) if goal_failures else "")),
     }
+    if predicted is not None:
+        out["prediction_error_cm"] = prediction_errors(predicted, result.reports)
+        out["predicted_goal"] = not P.failing(predicted.predicted_scene(len(predicted.skeleton)), task.goal)
+    return out
+
+
+def prediction_errors(plan, reports) -> list[float]:
+    """For each step that succeeded, how far (cm, seen from above) the plan's predicted state put the
+    objects the step moves from where they came to rest: the chain's consistency with its actions."""
+    errors = []
+    for r in reports:
+        if r.status != "succeeded" or r.scene is None:
+            break
+        predicted = plan.predicted_scene(r.index + 1)
+        moved = [r.step.args[i] for i in PRIMITIVES[r.step.primitive].moves]
+        errors.append(round(100 * max(float(np.hypot(*np.subtract(r.scene.get(o).pose.position[:2], predicted.get(o).pose.position[:2])))
+                                      for o in moved), 2))
+    return errors
 
 
 def run_trial(job: tuple[EvalConfig, int]) -> dict:
@@ -122,7 +144,7 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
         record["planning_s"] = time.perf_counter() - start
         record["scores"] = [float(v) for v in p.scores]
         record["score"] = p.score
-        record.update(_execute(world, task, scene, p.skeleton, p.actions))
+        record.update(_execute(world, task, scene, p.skeleton, p.actions, p if config.planner == "gsc" else None))
         if config.planner == "gsc":
             attempts = [record["success"]]
             for rank in range(1, min(config.best_of, len(p.ranking))):
@@ -168,6 +190,9 @@ def summarise(records: list[dict], config: EvalConfig) -> dict:
     if config.planner == "gsc" and not config.closed_loop:
         out["best_of_k_success"] = sum(r["best_of_k_success"] for r in records) / n
         out["best_of"] = config.best_of
+        errors = [np.mean(r["prediction_error_cm"]) for r in records if r["prediction_error_cm"]]
+        out["prediction_error_cm_mean"] = float(np.mean(errors)) if errors else None
+        out["predicted_goal"] = sum(r["predicted_goal"] for r in records) / n
     if config.closed_loop:
         out["closed_loop"], out["perturb_after"] = config.closed_loop, config.perturb_after
         out["replans_mean"] = float(np.mean([r["replans"] for r in records]))

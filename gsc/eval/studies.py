@@ -6,7 +6,8 @@ summary; `gsc report` turns the main table into markdown and a plot.
 - `main`: every task x planner (GSC, Random CEM, Policy CEM); on constrained packing GSC plans
   with the spread-placements constraint, as the paper's comparison does.
 - `constraints`: constrained packing 1-3 with and without spread-placements guidance.
-- `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}.
+- `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}, with how
+  consistent the chains were with their actions and one failure of each kind drawn.
 - `closed_loop`: the perturbation protocol (an object displaced 5-10 cm after step 2) on
   hook_reach/1, constrained_packing/2 and rearrangement_push/1, with and without re-planning.
 """
@@ -18,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from gsc.eval.evaluate import EvalConfig, evaluate
+from gsc.eval.gamma_examples import make_examples
 from gsc.eval.report import task_dir
 from gsc.world.tasks import TASKS
 
@@ -57,14 +59,24 @@ def run_constraints(base: EvalConfig, root: Path, runner=None) -> dict:
 
 
 def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
+    """Success per gamma (summary.json, gamma.png); how far the chosen chains' predicted states were
+    from the reached ones and how often their predicted end met the goal (consistency.json); one
+    failure of each kind drawn (gsc.eval.gamma_examples: examples.png, examples.json)."""
     out: dict = {}
+    consistency: dict = {}
+    files: dict = {}
     for task in GAMMA_TASKS:
         for gamma in GAMMAS:
             path = root / "gamma" / task.replace("/", "_") / f"gamma_{gamma:.2f}.json"
             config = replace(base, task=task, planner="gsc", plan={**base.plan, "gamma": gamma}, out=str(path))
-            out.setdefault(task, {})[f"{gamma:.2f}"] = evaluate(config, runner=runner)["summary"]["success"]
+            summary = evaluate(config, runner=runner)["summary"]
+            out.setdefault(task, {})[f"{gamma:.2f}"] = summary["success"]
+            consistency.setdefault(task, {})[f"{gamma:.2f}"] = {k: summary[k] for k in ("prediction_error_cm_mean", "predicted_goal")}
+            files.setdefault(task, {})[gamma] = path
     _write(root / "gamma" / "summary.json", out)
+    _write(root / "gamma" / "consistency.json", consistency)
     plot_gamma(out, root / "gamma" / "gamma.png")
+    make_examples(base, {t: files[t] for t in sorted(files, key=lambda t: t != "rearrangement_push/2")}, root / "gamma")
     return out
 
 

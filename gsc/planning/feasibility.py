@@ -1,5 +1,6 @@
 """Physical sanity of candidate chains: solid parts that interpenetrate at a predicted state, box
-grasps the open fingers cannot straddle, and places whose hand comes down on a neighbour.
+grasps the open fingers cannot straddle, places whose hand comes down on a neighbour, and pulls
+or pushes that sweep one.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
@@ -24,6 +25,12 @@ points. In the planner's own constrained_packing/1 plans (40 trials, 81 places e
 whose hand came within 1 cm of such an object hit a neighbour on the way down 29 times in 32,
 those 1-3 cm away 5 in 13, those further 1 in 36. A chain is credited with the fraction of its
 places that are clear: in packing four boxes few chains have them all.
+
+The stroke check follows the same walk to each pull and push and sweeps the hook, the hand
+holding it and the stroked object along the stroke (`gsc.world.primitives.hook.HookStroke.clearance`).
+In 100 hook_reach/2 plans the chosen pull's sweep came within 0.2 cm of the blue box or the rack
+in every one of the 47 whose pull disturbed them or came down on them, and 0.9 cm or more from
+everything in 18 of the 21 that succeeded.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from gsc.world.scene import Scene, SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
 HAND_CLEARANCE = 0.02  # m, between the hand letting go and anything that reaches up to it
+STROKE_CLEARANCE = 0.005  # m, between a stroke (the hook, the hand, the object it moves) and the others
 # The hook's bars in its own frame, (centre x, centre y, half extent along x, along y), from the
 # predicates' solid parts of a hook at the origin.
 _HOOK_BARS = tuple(
@@ -116,27 +124,64 @@ def grasps_fit(skeleton, scene: Scene, actions: np.ndarray) -> np.ndarray:
     return fits
 
 
+def _walk(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray):
+    """Follow one candidate's actions (K, A) through the chain: yields (step index, step, the scene
+    before it, the scene after it, the held object's pose in the tool frame before it or None). A
+    pick fixes where the object sits in the hand (objects do not slip), a place sets it down where
+    its action says; what a pull or push leaves is taken from `states` (K + 1, rows, F)."""
+    current, in_hand = scene, scene.grasp.offset if scene.grasp else None
+    for k, step in enumerate(skeleton):
+        prim, before, held = PRIMITIVES[step.primitive], current, in_hand
+        if step.primitive == "pick":
+            grasp = prim.grasp_pose(current, step.args[0], prim.scale(actions[k]))
+            in_hand = grasp.inverse() * current.get(step.args[0]).pose
+        elif step.primitive == "place":
+            if in_hand is not None:
+                current = current.with_pose(step.args[0], prim.object_pose(current, *step.args, prim.scale(actions[k])))
+            in_hand = None
+        else:
+            current = E.decode(states[k + 1], scene)
+        yield k, step, before, current, held
+
+
 def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's places whose hand, letting go, keeps `HAND_CLEARANCE` from
     everything that reaches up to it (1 for a chain without places); actions (N, K, A)
-    normalised, states (N, K + 1, rows, F) the predicted canonical states."""
-    places = [k for k, step in enumerate(skeleton) if step.primitive == "place"]
+    normalised, states (N, K + 1, rows, F) canonical: where pulls and pushes leave things (the
+    chain's predicted states, or better the rollout of its actions through the dynamics models)."""
+    places = sum(step.primitive == "place" for step in skeleton)
+    if not places:
+        return np.ones(actions.shape[0])
     clear = np.zeros(actions.shape[0])
     for n in range(actions.shape[0]):
-        current, in_hand = scene, scene.grasp.offset if scene.grasp else None  # the object's pose in the tool frame
-        for k, step in enumerate(skeleton):
-            prim = PRIMITIVES[step.primitive]
-            if step.primitive == "pick":
-                tool = prim.grasp_pose(current, step.args[0], prim.scale(actions[n, k]))
-                in_hand = tool.inverse() * current.get(step.args[0]).pose
-            elif step.primitive == "place" and in_hand is not None:
-                obj, target = step.args
-                pose = prim.object_pose(current, obj, target, prim.scale(actions[n, k]))
-                current, in_hand, tool = current.with_pose(obj, pose), None, pose * in_hand.inverse()
-                placed = current.get(obj)
-                levels = hand_levels(tool) + [(r, P.bottom_z(placed)) for r in P.shapes(placed)]
-                clear[n] += all(P.distance_to(part, o) >= HAND_CLEARANCE
-                                for part, bottom in levels for o in current.objects if o.name not in (obj, target) and P.top_z(o) > bottom)
-            else:
-                current = E.decode(states[n, k + 1], scene)
-    return clear / len(places) if places else np.ones(actions.shape[0])
+        for _, step, _, after, held in _walk(skeleton, scene, actions[n], states[n]):
+            if step.primitive != "place" or held is None:
+                continue
+            obj, target = step.args
+            placed = after.get(obj)
+            levels = _hand(placed.pose * held.inverse()) + [(r, P.bottom_z(placed), np.inf) for r in P.shapes(placed)]
+            clear[n] += P.nearest(levels, [o for o in after.objects if o.name not in (obj, target)]) >= HAND_CLEARANCE
+    return clear / places
+
+
+def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's pulls and pushes whose hook, hand and stroked object keep
+    `STROKE_CLEARANCE` from the objects they should leave alone (`HookStroke.clearance`, the
+    stroked object carried to where `states` put it; 1 for a chain without strokes); arguments as
+    for `clear_places`."""
+    strokes = sum(step.primitive in ("pull", "push") for step in skeleton)
+    if not strokes:
+        return np.ones(actions.shape[0])
+    clear = np.zeros(actions.shape[0])
+    for n in range(actions.shape[0]):
+        for k, step, before, after, held in _walk(skeleton, scene, actions[n], states[n]):
+            if step.primitive in ("pull", "push") and held is not None:
+                prim = PRIMITIVES[step.primitive]
+                end = after.get(step.args[0]).pose.position
+                clear[n] += prim.clearance(before, step.args, prim.scale(actions[n, k]), held, end) >= STROKE_CLEARANCE
+    return clear / strokes
+
+
+def _hand(tool: Pose) -> list:
+    """The hand's parts as moving levels (footprint, lowest z, no top: the arm is above)."""
+    return [(rect, low, np.inf) for rect, low in hand_levels(tool)]

@@ -26,7 +26,7 @@ from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
-from gsc.planning.feasibility import clear_places, grasps_fit, physically_possible
+from gsc.planning.feasibility import clear_places, clear_strokes, grasps_fit, physically_possible
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
@@ -190,12 +190,16 @@ def plan(
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
     actions = action_tensor.numpy()
-    motions = grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, states)
+    r_states = r_scores = None
     if params.rollout_check:
         r_states, r_scores = rollout(problem, library, action_tensor)
-        ranking = rank(scores, states, r_scores.numpy(), r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), motions)
-    else:
-        ranking = rank(scores, states, motions=motions)
+        r_states, r_scores = r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), r_scores.numpy()
+    # where a pull or push leaves things is the dynamics model's to say when it is asked: after the
+    # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
+    moved = states if r_states is None else r_states
+    motions = (grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, moved)
+               + clear_strokes(problem.skeleton, scene, actions, moved))
+    ranking = rank(scores, states, r_scores, r_states, motions)
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,

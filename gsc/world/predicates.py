@@ -51,6 +51,13 @@ def distance_to(rect: F.Rect, o: SceneObject) -> float:
     return min(F.distance(rect, q) for q in shapes(o))
 
 
+def nearest(levels, objects) -> float:
+    """The smallest distance seen from above from moving parts, each (footprint, lowest z, highest
+    z), to the objects that share their heights (inf when none does)."""
+    return min((distance_to(rect, o) for rect, low, high in levels for o in objects if top_z(o) > low and bottom_z(o) < high),
+               default=math.inf)
+
+
 def clearance(a: SceneObject, b: SceneObject) -> float:
     """The distance between two objects' solid parts seen from above (0 when they overlap)."""
     return min(distance_to(p, b) for p in shapes(a))

@@ -31,7 +31,10 @@ LAYOUT_TRIES = 50
 START_X, START_Y = (0.30, 0.60), (-0.35, 0.35)  # where the robot waits at lift height when a skill starts
 CORRIDOR_BACK = 0.45  # a hook stroke sweeps from this far inside the object ...
 CORRIDOR_OUT = 0.25  # ... to this far beyond it, along the object's radial line,
-CORRIDOR_HALF_WIDTH = 0.22  # this wide on either side: the head, the handle, the hand across it and a margin
+CORRIDOR_HALF_WIDTH = {  # this wide on either side:
+    "pull": P.NONBLOCKING_MARGIN,  # the head (a pull may turn the hook to keep the handle and hand off a bystander, as in the tasks)
+    "push": 0.22,  # the head, the handle, the hand across it and a margin (a push goes square)
+}
 
 
 @dataclass(frozen=True)
@@ -97,7 +100,7 @@ def sample_skill_scene(variant: str, world: TableWorld, rng: np.random.Generator
             scene = sample_layout(objs, atoms, rng, label=f"{variant} scene")
         except SamplingError:
             continue
-        if primitive in ("pull", "push") and not _corridor_clear(scene, args):
+        if primitive in ("pull", "push") and not _corridor_clear(scene, args, CORRIDOR_HALF_WIDTH[primitive]):
             continue
         scene = scene.replace(tool=_start_pose(rng), joints=None)  # mid-task skills start wherever the last one ended
         if held is not None:
@@ -117,7 +120,7 @@ def _start_pose(rng: np.random.Generator) -> Pose:
     return Pose.make((x, y, O.LIFT_Z), top_down(canonical_gripper_yaw(rng.uniform(-math.pi, math.pi), math.atan2(y, x))))
 
 
-def _corridor_clear(scene: Scene, args) -> bool:
+def _corridor_clear(scene: Scene, args, half_width: float) -> bool:
     """No bystander lies in the strip the hook sweeps along the object's radial line."""
     target = scene.get(args[0])
     r = P.radius(target)
@@ -126,7 +129,7 @@ def _corridor_clear(scene: Scene, args) -> bool:
     for o in scene.objects:
         if o.name in args or (scene.has("rack") and P.on(scene, o.name, "rack")):
             continue
-        if P.distance_to_segment(o, a, b) < CORRIDOR_HALF_WIDTH:
+        if P.distance_to_segment(o, a, b) < half_width:
             return False
     return True
 

@@ -13,6 +13,7 @@ direction (negative: towards the base) and lifts off.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from gsc.world import predicates as P
 from gsc.world.motion import APPROACH, RETREAT, STROKE, Move, MotionScript
 from gsc.world.poses import Pose, from_yaw
 from gsc.world.primitives.base import Primitive, at_height, travel
+from gsc.world.primitives.pick import hand_levels
 from gsc.world.scene import Scene
 from gsc.world.sim import Record, moved
 from gsc.world.symbolic import SymbolicState
@@ -36,6 +38,9 @@ RACK_STILL = 0.02  # push: the rack may not move more than this
 PULL_TARGET_RADIUS = 0.52  # the heuristic pulls objects in to about this radius (the hook's tail stays clear of the base)
 PULL_THETA = 0.0  # the heuristic's hook yaw offset for a pull
 PUSH_THETA = 0.0  # a push goes square: the head has to pass between the rack's legs
+PULL_THETAS = tuple(math.radians(a) for a in (0, 15, -15, 30, -30, 45, -45))  # the yaws a pull heuristic tries, in order
+PULL_ROOM = 0.02  # ... taking the first whose stroke keeps this clear of the others (else the clearest)
+STROKE_SAMPLE = 0.02  # m between the poses a stroke's sweep is checked at
 
 
 class HookStroke(Primitive):
@@ -99,13 +104,37 @@ class HookStroke(Primitive):
     def judge_result(self, before: Scene, after: Scene, args) -> str | None:
         return None
 
+    def clearance(self, scene: Scene, args, physical: np.ndarray, held: Pose | None = None, end=None) -> float:
+        """How close (m, seen from above) the stroke comes to the objects it should leave alone: the
+        hook's bars and the hand holding it (`held`: the hook's pose in the tool frame, default the
+        scene's grasp) at every `STROKE_SAMPLE` from where the hook is set down to where the stroke
+        ends, and the stroked object on its way to `end` (xyz; default: carried the whole stroke),
+        against everything at their heights (a push's rack only by the other objects: the head goes
+        in under it)."""
+        obj, hook = scene.get(args[0]), scene.get(args[1])
+        held = scene.grasp.offset if held is None else held
+        start, stop = self.hook_poses(scene, obj.name, physical)
+        travel = np.subtract(stop.position, start.position)
+        a = np.array(obj.pose.position)
+        b = a + travel * [1.0, 1.0, 0.0] if end is None else np.asarray(end, dtype=float)
+        hook_top = start.position[2] + O.HOOK_SIZE[2] / 2
+        levels = []
+        for f in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(travel) / STROKE_SAMPLE)) + 1)):
+            at = Pose.make(start.position + f * travel, start.orientation)
+            levels += [(r, 0.0, hook_top) for r in P.shapes(replace(hook, pose=at))]
+            levels += [(r, low, np.inf) for r, low in hand_levels(at * held.inverse())]
+            levels += [(r, 0.0, P.top_z(obj)) for r in P.shapes(replace(obj, pose=Pose.make(a + f * (b - a), obj.pose.orientation)))]
+        return P.nearest(levels, [o for o in scene.objects if o.name not in args])
+
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        return self.unscale(self.stroke(scene, args, self.theta))
+
+    def stroke(self, scene: Scene, args, theta: float) -> np.ndarray:
+        """The heuristic's physical parameters with the hook turned by theta."""
         o = scene.get(args[0])
-        heading = self.radial_frame(scene, args[0], self.theta).yaw
+        heading = self.radial_frame(scene, args[0], theta).yaw
         depth = P.footprint(o).extent_along((np.cos(heading), np.sin(heading)))  # half the object along the hook's axis
-        r = self.reach(depth)
-        d = self.distance(scene, args)
-        return self.unscale((r, d, self.lateral(scene, args), self.theta))
+        return np.array([self.reach(depth), self.distance(scene, args), self.lateral(scene, args), theta])
 
     def lateral(self, scene: Scene, args) -> float:
         return 0.0
@@ -127,6 +156,19 @@ class Pull(HookStroke):
         if not P.inworkspace(after, args[0]):
             return f"{args[0]} is still outside the workspace"
         return None
+
+    def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
+        """Square to the object unless the hand or the handle would sweep over a bystander on the way
+        in: then the first of `PULL_THETAS` that keeps `PULL_ROOM` clear, or failing all, the clearest."""
+        best, room = None, -1.0
+        for theta in PULL_THETAS:
+            physical = self.stroke(scene, args, theta)
+            c = self.clearance(scene, args, physical) if scene.grasp else math.inf
+            if c >= PULL_ROOM:
+                return self.unscale(physical)
+            if c > room:
+                best, room = physical, c
+        return self.unscale(best)
 
     @staticmethod
     def reach(depth: float) -> float:
