@@ -11,7 +11,7 @@ from gsc.diffusion.known import Known
 from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
-from gsc.planning.feasibility import clear_places, grasps_fit, physically_possible
+from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
 from gsc.world.skeleton import parse
@@ -83,10 +83,12 @@ def test_plan_shapes_determinism_and_known_dims(library):
     rollout_s, rollout_q = rollout(build(scene, task.skeleton, [0.5] * K), library, torch.as_tensor(a.candidate_actions))
     steps = parse(task.skeleton)
 
-    def checks_passed(p, *more):  # more: the rollout's states, which then say where strokes leave things
+    def checks_passed(p, *more):  # more: the rollout's states: where strokes leave things, whether steps have their effects
         moved = more[0] if more else p.candidate_states
-        motions = grasps_fit(steps, scene, p.candidate_actions) + clear_places(steps, scene, p.candidate_actions, moved)
-        return motions + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
+        acts = p.candidate_actions
+        checks = grasps_fit(steps, scene, acts) + clear_places(steps, scene, acts, moved) + clear_strokes(steps, scene, acts, moved)
+        checks = checks + (effects_hold(steps, scene, more[0]) if more else 0.0)
+        return checks + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
 
     def ranked(ranking, passed, q):  # most checks passed first, then by Q
         return all(passed[i] > passed[j] or (passed[i] == passed[j] and q[i] >= q[j] - 1e-9) for i, j in zip(ranking, ranking[1:]))

@@ -1,5 +1,5 @@
 """Candidate ranking's physical checks: boxes interpenetrating at a predicted state, box grasps too wide for the fingers,
-places whose hand comes down on a neighbour, strokes that sweep one."""
+places whose hand comes down on a neighbour, strokes that sweep one, steps whose effect the states after them lack."""
 
 import math
 
@@ -8,13 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gsc.eval.evaluate import trial_seed
-from gsc.planning.feasibility import clear_places, clear_strokes, grasps_fit, penetration, physically_possible
+from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, penetration, physically_possible
 from gsc.planning.planner import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
+from gsc.world import predicates as P
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.primitives.pick import box_grasp_fits, width_across_fingers
 from gsc.world.robot import MAX_WIDTH
+from gsc.world.scene import resting_pose
 from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -100,7 +102,7 @@ def test_a_chain_whose_box_grasp_is_too_wide_ranks_last():
     assert list(grasps_fit(skeleton, scene, actions)) == [False, True]
     s = E.normalize(E.encode(scene))
     states = np.stack([np.stack([s, s, s])] * 2)
-    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), states, motions=grasps_fit(skeleton, scene, actions))) == [1, 0]
+    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), states, checks=grasps_fit(skeleton, scene, actions))) == [1, 0]
 
 
 def test_a_place_onto_an_empty_rack_is_clear_and_one_onto_a_standing_box_is_not():
@@ -130,3 +132,15 @@ def test_a_pull_whose_hand_sweeps_the_blue_box_is_not_clear_and_the_turned_one_i
     states = np.repeat(E.normalize(E.encode(scene))[None, None], 3, axis=1).repeat(2, axis=0)  # where the stroke leaves the box
     assert list(clear_strokes(skeleton, scene, actions, states)) == [0.0, 1.0]
     assert list(clear_strokes(skeleton[:1], scene, actions[:, :1], states[:, :2])) == [1.0, 1.0]  # no stroke to check
+
+
+def test_a_push_counts_when_the_state_after_it_has_the_box_under_the_rack():
+    task = TASKS["rearrangement_push/1"]
+    scene = sample_scene(task, 0)
+    rack, box = scene.get("rack"), scene.get("yellow_box")
+    under = scene.with_pose("yellow_box", resting_pose(box.kind, box.size, *rack.pose.position[:2], rack.pose.yaw))
+    assert P.under(under, "yellow_box", "rack") and not P.under(scene, "yellow_box", "rack")
+    skeleton = parse(task.skeleton)
+    short, pushed = (np.repeat(E.normalize(E.encode(s))[None], len(skeleton) + 1, axis=0) for s in (scene, under))
+    assert list(effects_hold(skeleton, scene, np.stack([short, pushed]))) == [0.0, 1.0]  # the place on the table claims nothing
+    assert list(effects_hold(skeleton[:3], scene, np.stack([short, pushed])[:, :4])) == [1.0, 1.0]  # no claim to check

@@ -145,3 +145,15 @@ def test_a_stroke_over_open_table_is_clear_and_one_through_a_box_is_not(world):
     assert PULL.clearance(in_the_way, args, stroke) == 0.0
     far = held.with_objects(held.objects + (polar("red_box", 0.55, -0.6),))
     assert 0.1 < PULL.clearance(far, args, stroke) < math.inf
+
+
+def test_a_push_turned_into_the_racks_legs_is_not_clear(world):
+    scene = Scene((polar("rack", 0.78, 0.1, 0.1), polar("cyan_box", 0.58, 0.1), at("hook", 0.45, -0.25)))
+    held = run(world, PICK, scene, ("hook",)).scene
+    args = ("cyan_box", "hook", "rack")
+    assert len(P.legs(held.get("rack"))) == 4 and P.legs(held.get("hook")) == []
+    square, turned = (PUSH.stroke(held, args, math.radians(a)) for a in (0, 30))
+    assert PUSH.clearance(held, args, square) > 0.01  # the head goes in between the legs ...
+    assert run(world, PUSH, held, args, PUSH.unscale(square)).success
+    assert PUSH.clearance(held, args, turned) == 0.0  # ... turned 30 degrees it runs into one
+    assert "rack was moved" in run(world, PUSH, held, args, PUSH.unscale(turned)).reason

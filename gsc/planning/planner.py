@@ -4,13 +4,15 @@ N candidate chains are sampled at once: the composed score of the skeleton's ski
 (joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
 constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked
-first by whether their predicted states are physically possible (no two solid parts inside each
-other, gsc.planning.feasibility), then by the product over links of Q(s, s') on those states; with
+first by how many physical checks they pass (gsc.planning.feasibility: predicted states with no
+two solid parts inside each other, box grasps that fit, places and strokes that keep clear of
+the neighbours), then by the product over links of Q(s, s') on those states; with
 `rollout_check` (the default) the candidates' actions are also rolled out through the learned
-dynamics models (gsc.planning.rollout), the rollout's feasibility counts as a second check and Q
-along it multiplies in, which catches chains whose predicted states the actions would not
-produce (`rank`). The Plan keeps all of them and, when asked, the trace: the denoised estimate of
-every node at every sampler step.
+dynamics models (gsc.planning.rollout): the rollout's feasibility counts as one more check, so
+does the fraction of the steps whose effect it shows (a pushed box under the rack), it says
+where strokes leave things for the clearance checks, and Q along it multiplies in. That catches
+chains whose predicted states the actions would not produce (`rank`). The Plan keeps all of
+them and, when asked, the trace: the denoised estimate of every node at every sampler step.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
-from gsc.planning.feasibility import clear_places, clear_strokes, grasps_fit, physically_possible
+from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
@@ -197,9 +199,11 @@ def plan(
     # where a pull or push leaves things is the dynamics model's to say when it is asked: after the
     # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
     moved = states if r_states is None else r_states
-    motions = (grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, moved)
-               + clear_strokes(problem.skeleton, scene, actions, moved))
-    ranking = rank(scores, states, r_scores, r_states, motions)
+    checks = (grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, moved)
+              + clear_strokes(problem.skeleton, scene, actions, moved))
+    if r_states is not None:
+        checks = checks + effects_hold(problem.skeleton, scene, r_states)
+    ranking = rank(scores, states, r_scores, r_states, checks)
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
@@ -208,19 +212,19 @@ def plan(
 
 
 def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,
-         rollout_states: np.ndarray | None = None, motions: np.ndarray | None = None) -> np.ndarray:
+         rollout_states: np.ndarray | None = None, checks: np.ndarray | None = None) -> np.ndarray:
     """Candidates best first: first by how many of the physical checks they pass (the predicted
-    states; when given, the rollout of their actions, and `motions`: the checks of their motions,
-    one for box grasps that fit and the fraction of places whose hand keeps clear), then by the
-    product of their Q scores (on both). Among candidates that fail the same checks Q still
-    decides; ties keep sampling order."""
+    states; when given, the rollout of their actions, and `checks`, the others summed, fractions
+    allowed: box grasps that fit, the fractions of places and of strokes that keep clear and of the
+    steps whose effect the rollout shows), then by the product of their Q scores (on both). Among
+    candidates that fail the same checks Q still decides; ties keep sampling order."""
     q = np.prod(scores, axis=1)
     passed = physically_possible(states).astype(int)
     if rollout_scores is not None:
         q = q * np.prod(rollout_scores, axis=1)
         passed = passed + physically_possible(rollout_states)
-    if motions is not None:
-        passed = passed + motions
+    if checks is not None:
+        passed = passed + checks
     return np.lexsort((-q, -passed))
 
 

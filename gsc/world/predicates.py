@@ -46,6 +46,15 @@ def shapes(o: SceneObject) -> list[F.Rect]:
     return out
 
 
+def legs(o: SceneObject) -> list[F.Rect]:
+    """A rack's legs seen from above (what a hook and a box pushed in under it can hit)."""
+    out = []
+    for part in O.parts(o.kind, o.size)[1:] if o.kind == "rack" else ():
+        centre = o.pose.transform(part.pose.position)[:2]
+        out.append(F.Rect((float(centre[0]), float(centre[1])), (part.size[0] / 2, part.size[1] / 2), o.pose.yaw))
+    return out
+
+
 def distance_to(rect: F.Rect, o: SceneObject) -> float:
     """The distance from a footprint to an object's solid parts seen from above (0 when they overlap)."""
     return min(F.distance(rect, q) for q in shapes(o))

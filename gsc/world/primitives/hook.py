@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.motion import APPROACH, RETREAT, STROKE, Move, MotionScript
@@ -109,8 +110,8 @@ class HookStroke(Primitive):
         hook's bars and the hand holding it (`held`: the hook's pose in the tool frame, default the
         scene's grasp) at every `STROKE_SAMPLE` from where the hook is set down to where the stroke
         ends, and the stroked object on its way to `end` (xyz; default: carried the whole stroke),
-        against everything at their heights (a push's rack only by the other objects: the head goes
-        in under it)."""
+        against everything at their heights (a push's rack only by its legs: the head goes in under
+        its top)."""
         obj, hook = scene.get(args[0]), scene.get(args[1])
         held = scene.grasp.offset if held is None else held
         start, stop = self.hook_poses(scene, obj.name, physical)
@@ -124,7 +125,10 @@ class HookStroke(Primitive):
             levels += [(r, 0.0, hook_top) for r in P.shapes(replace(hook, pose=at))]
             levels += [(r, low, np.inf) for r, low in hand_levels(at * held.inverse())]
             levels += [(r, 0.0, P.top_z(obj)) for r in P.shapes(replace(obj, pose=Pose.make(a + f * (b - a), obj.pose.orientation)))]
-        return P.nearest(levels, [o for o in scene.objects if o.name not in args])
+        legs = [leg for name in args[2:] for leg in P.legs(scene.get(name))]  # a push's rack
+        low = [rect for rect, _, high in levels if high < O.RACK_CLEARANCE]  # what passes under its top
+        return min(P.nearest(levels, [o for o in scene.objects if o.name not in args]),
+                   min((F.distance(rect, leg) for rect in low for leg in legs), default=math.inf))
 
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
         return self.unscale(self.stroke(scene, args, self.theta))
