@@ -1,5 +1,5 @@
 """Candidate ranking's physical checks: boxes interpenetrating at a predicted state, box grasps too wide for the fingers,
-places whose hand comes down on a neighbour, strokes that sweep one, steps whose effect the states after them lack."""
+places whose hand comes down on a neighbour, strokes that sweep one, strokes whose effect the states after them lack."""
 
 import math
 

@@ -1,6 +1,6 @@
 """Physical sanity of candidate chains: solid parts that interpenetrate at a predicted state, box
 grasps the open fingers cannot straddle, places whose hand comes down on a neighbour, pulls or
-pushes that sweep one, and steps whose effect the rollout of the actions does not show.
+pushes that sweep one, and strokes whose effect the rollout of the actions does not show.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
@@ -32,10 +32,9 @@ In 100 hook_reach/2 plans the chosen pull's sweep came within 0.2 cm of the blue
 in every one of the 47 whose pull disturbed them or came down on them, and 0.9 cm or more from
 everything in 18 of the 21 that succeeded.
 
-The effects check reads the states after the steps that claim where they leave their object (a
-pull: in the workspace; a place on a rack: on it; a push: under the rack), from the rollout of the
-actions through the dynamics models, which follow the actions far more closely than the chain's
-own states. In 40 rearrangement_push/1 plans, 9 of the 19 whose rollout had the box under the
+The effects check reads the states after the strokes, which claim where they leave their object
+(a pull: in the workspace; a push: under the rack), from the rollout of the actions through the
+dynamics models, which follow the actions far more closely than the chain's own states. In 40 rearrangement_push/1 plans, 9 of the 19 whose rollout had the box under the
 rack succeeded, 1 of the 21 whose rollout did not; 39 of the 40 had a candidate of 16 that did.
 """
 
@@ -194,23 +193,18 @@ def _hand(tool: Pose) -> list:
 
 
 def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
-    """(N,) the fraction of the chain's claims about where a step leaves its object that hold at the
-    states after it (canonical, (N, K + 1, rows, F): the rollout of the actions, where this check
-    has its use): a pull leaves it in the workspace, a place on a rack on that rack, a push under
-    the rack (the skeleton's own symbolic effects, gsc.world.symbolic; 1 for a chain without
-    such steps)."""
-    claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")
-              or (step.primitive == "place" and scene.get(step.args[1]).kind == "rack")]
+    """(N,) the fraction of the chain's strokes whose effect on their object holds at the state after
+    them (canonical, (N, K + 1, rows, F): the rollout of the actions, where this check has its
+    use): a pull leaves it in the workspace, a push under the rack (the skeleton's own symbolic
+    effects, gsc.world.symbolic; 1 for a chain without strokes). Places are left out: checking
+    that the rollout has a box on the rack lowered constrained_packing/2 from 0.54 to 0.46 (100
+    trials), the place dynamics being too coarse at the rack's edge."""
+    claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")]
     if not claims:
         return np.ones(states.shape[0])
     held = np.zeros(states.shape[0])
     for n in range(states.shape[0]):
         for k, step in claims:
             after, obj = E.decode(states[n, k + 1], scene), step.args[0]
-            if step.primitive == "pull":
-                held[n] += P.inworkspace(after, obj)
-            elif step.primitive == "push":
-                held[n] += P.under(after, obj, step.args[2])
-            else:
-                held[n] += P.on(after, obj, step.args[1])
+            held[n] += P.inworkspace(after, obj) if step.primitive == "pull" else P.under(after, obj, step.args[2])
     return held / len(claims)

@@ -9,7 +9,7 @@ two solid parts inside each other, box grasps that fit, places and strokes that 
 the neighbours), then by the product over links of Q(s, s') on those states; with
 `rollout_check` (the default) the candidates' actions are also rolled out through the learned
 dynamics models (gsc.planning.rollout): the rollout's feasibility counts as one more check, so
-does the fraction of the steps whose effect it shows (a pushed box under the rack), it says
+does the fraction of the strokes whose effect it shows (a pushed box under the rack), it says
 where strokes leave things for the clearance checks, and Q along it multiplies in. That catches
 chains whose predicted states the actions would not produce (`rank`). The Plan keeps all of
 them and, when asked, the trace: the denoised estimate of every node at every sampler step.
@@ -216,7 +216,7 @@ def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | No
     """Candidates best first: first by how many of the physical checks they pass (the predicted
     states; when given, the rollout of their actions, and `checks`, the others summed, fractions
     allowed: box grasps that fit, the fractions of places and of strokes that keep clear and of the
-    steps whose effect the rollout shows), then by the product of their Q scores (on both). Among
+    strokes whose effect the rollout shows), then by the product of their Q scores (on both). Among
     candidates that fail the same checks Q still decides; ties keep sampling order."""
     q = np.prod(scores, axis=1)
     passed = physically_possible(states).astype(int)
