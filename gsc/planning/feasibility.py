@@ -169,6 +169,21 @@ def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray
     return clear / places
 
 
+def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's places of an object that a later step picks up again which
+    set it down inside the workspace, where the pick can reach it (1 for a chain without such
+    places); arguments as for `clear_places`."""
+    later = [k for k, step in enumerate(skeleton) if step.primitive == "place"
+             and any(s.primitive == "pick" and s.args[0] == step.args[0] for s in skeleton[k + 1:])]
+    if not later:
+        return np.ones(actions.shape[0])
+    inside = np.zeros(actions.shape[0])
+    for n in range(actions.shape[0]):
+        for k, step, _, after, _ in _walk(skeleton[: later[-1] + 1], scene, actions[n], states[n]):
+            inside[n] += k in later and P.inworkspace(after, step.args[0])
+    return inside / len(later)
+
+
 def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's pulls and pushes whose hook, hand and stroked object keep
     `STROKE_CLEARANCE` from the objects they should leave alone (`HookStroke.clearance`, the

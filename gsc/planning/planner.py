@@ -28,7 +28,7 @@ from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
-from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible
+from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, reachable_places
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
@@ -200,7 +200,7 @@ def plan(
     # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
     moved = states if r_states is None else r_states
     checks = (grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, moved)
-              + clear_strokes(problem.skeleton, scene, actions, moved))
+              + clear_strokes(problem.skeleton, scene, actions, moved) + reachable_places(problem.skeleton, scene, actions, moved))
     if r_states is not None:
         checks = checks + effects_hold(problem.skeleton, scene, r_states)
     ranking = rank(scores, states, r_scores, r_states, checks)
