@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gsc.eval.evaluate import trial_seed
-from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, penetration, physically_possible
+from gsc.planning.feasibility import (clear_places, clear_strokes, effects_hold, grasps_fit, penetration, physically_possible,
+                                      reachable_places)
 from gsc.planning.planner import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
@@ -144,3 +145,16 @@ def test_a_push_counts_when_the_state_after_it_has_the_box_under_the_rack():
     short, pushed = (np.repeat(E.normalize(E.encode(s))[None], len(skeleton) + 1, axis=0) for s in (scene, under))
     assert list(effects_hold(skeleton, scene, np.stack([short, pushed]))) == [0.0, 1.0]  # the place on the table claims nothing
     assert list(effects_hold(skeleton[:3], scene, np.stack([short, pushed])[:, :4])) == [1.0, 1.0]  # no claim to check
+
+
+def test_a_place_counts_as_reachable_only_inside_the_workspace_when_a_later_pick_needs_it():
+    pick, place = PRIMITIVES["pick"], PRIMITIVES["place"]
+    scene = sample_scene(TASKS["rearrangement_push/2"], 0)
+    skeleton = parse(TASKS["rearrangement_push/2"].skeleton)  # places the hook on the table, picks it up again later
+    grasp = pick.heuristic(scene, ("hook",), np.random.default_rng(0))
+    near, far = (place.params_at(scene, "table", r, 0.0, 0.01, 0.0) for r in (0.45, O.WORKSPACE_RADIUS + 0.1))
+    actions = np.zeros((2, len(skeleton), 4))
+    actions[:, 0], actions[0, 1], actions[1, 1] = grasp, near, far
+    states = np.zeros((2, len(skeleton) + 1, E.ROWS, E.F))  # only pulls and pushes read them
+    assert list(reachable_places(skeleton, scene, actions, states)) == [1.0, 0.0]
+    assert list(reachable_places(skeleton[:2], scene, actions[:, :2], states[:, :3])) == [1.0, 1.0]  # nothing picks it again
