@@ -164,7 +164,7 @@ def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray
                 continue
             obj, target = step.args
             placed = after.get(obj)
-            levels = _hand(placed.pose * held.inverse()) + [(r, P.bottom_z(placed), np.inf) for r in P.shapes(placed)]
+            levels = hand_levels(placed.pose * held.inverse()) + [(r, P.bottom_z(placed), np.inf) for r in P.shapes(placed)]
             clear[n] += P.nearest(levels, [o for o in after.objects if o.name not in (obj, target)]) >= HAND_CLEARANCE
     return clear / places
 
@@ -202,16 +202,11 @@ def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarra
     return clear / strokes
 
 
-def _hand(tool: Pose) -> list:
-    """The hand's parts as moving levels (footprint, lowest z, no top: the arm is above)."""
-    return [(rect, low, np.inf) for rect, low in hand_levels(tool)]
-
-
 def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's strokes whose effect on their object holds at the state after
     them (canonical, (N, K + 1, rows, F): the rollout of the actions, where this check has its
-    use): a pull leaves it in the workspace, a push under the rack (the skeleton's own symbolic
-    effects, gsc.world.symbolic; 1 for a chain without strokes). Places are left out: checking
+    use): a pull leaves it in the workspace, a push under the rack (their symbolic effects; 1 for
+    a chain without strokes). Places are left out: checking
     that the rollout has a box on the rack lowered constrained_packing/2 from 0.54 to 0.46 (100
     trials), the place dynamics being too coarse at the rack's edge."""
     claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")]

@@ -123,7 +123,7 @@ class HookStroke(Primitive):
         for f in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(travel) / STROKE_SAMPLE)) + 1)):
             at = Pose.make(start.position + f * travel, start.orientation)
             levels += [(r, 0.0, hook_top) for r in P.shapes(replace(hook, pose=at))]
-            levels += [(r, low, np.inf) for r, low in hand_levels(at * held.inverse())]
+            levels += hand_levels(at * held.inverse())
             levels += [(r, 0.0, P.top_z(obj)) for r in P.shapes(replace(obj, pose=Pose.make(a + f * (b - a), obj.pose.orientation)))]
         legs = [leg for name in args[2:] for leg in P.legs(scene.get(name))]  # a push's rack
         low = [rect for rect, _, high in levels if high < O.RACK_CLEARANCE]  # what passes under its top

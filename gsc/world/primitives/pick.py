@@ -154,9 +154,9 @@ def hand_footprint(tool: Pose) -> F.Rect:
     return F.Rect(tuple(tool.position[:2]), (HAND_HALF_DEPTH, HAND_HALF_SPAN), heading(tool.orientation))
 
 
-def hand_levels(tool: Pose) -> list[tuple[F.Rect, float]]:
+def hand_levels(tool: Pose) -> list[tuple[F.Rect, float, float]]:
     """What of the hand reaches how low, at a tool pose pointing straight down: (footprint seen from
-    above, its lowest z) for the body and for the open fingers."""
+    above, its lowest z, its highest: none, the arm is above) for the body and for the open fingers."""
     tips = float(tool.position[2]) - FINGERTIP_DROP
     fingers = F.Rect(tuple(tool.position[:2]), (FINGER_HALF, MAX_WIDTH / 2 + FINGER_HALF), heading(tool.orientation))
-    return [(hand_footprint(tool), tips + PALM_ABOVE_TIPS), (fingers, tips)]
+    return [(hand_footprint(tool), tips + PALM_ABOVE_TIPS, math.inf), (fingers, tips, math.inf)]
