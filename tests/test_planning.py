@@ -11,7 +11,7 @@ from gsc.diffusion.known import Known
 from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
-from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible
+from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, reachable_places
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
 from gsc.world.skeleton import parse
@@ -87,7 +87,7 @@ def test_plan_shapes_determinism_and_known_dims(library):
         moved = more[0] if more else p.candidate_states
         acts = p.candidate_actions
         checks = grasps_fit(steps, scene, acts) + clear_places(steps, scene, acts, moved) + clear_strokes(steps, scene, acts, moved)
-        checks = checks + (effects_hold(steps, scene, more[0]) if more else 0.0)
+        checks = checks + reachable_places(steps, scene, acts, moved) + (effects_hold(steps, scene, more[0]) if more else 0.0)
         return checks + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
 
     def ranked(ranking, passed, q):  # most checks passed first, then by Q
@@ -144,3 +144,11 @@ def test_chain_hands_known_values_clean_to_models_that_take_them():
     chain(torch.full((3, 5), 9.0), torch.full((3,), 0.5))
     assert torch.equal(seen["x"][:, :2], torch.tensor([[1.0, 2.0]] * 3)) and (seen["x"][:, 2:] == 9.0).all()
     assert seen["known"].shape == (3, 5) and seen["known"][:, :2].all() and not seen["known"][:, 2:].any()
+
+
+def test_the_chains_own_states_are_checked_up_to_the_first_stroke():
+    from gsc.planning.planner import _nodes_before_stroke
+
+    assert _nodes_before_stroke(parse(TASKS["hook_reach/2"].skeleton)) == 2  # s0 and the state the pull starts from
+    assert _nodes_before_stroke(parse(TASKS["rearrangement_push/1"].skeleton)) == 4
+    assert _nodes_before_stroke(parse(TASKS["constrained_packing/2"].skeleton)) == 7  # no stroke: every node

@@ -5,7 +5,8 @@ N candidate chains are sampled at once: the composed score of the skeleton's ski
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
 constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked
 first by how many physical checks they pass (gsc.planning.feasibility: predicted states with no
-two solid parts inside each other, box grasps that fit, places and strokes that keep clear of
+two solid parts inside each other, up to the first stroke when the rollout below is there to check
+the rest, box grasps that fit, places and strokes that keep clear of
 the neighbours), then by the product over links of Q(s, s') on those states; with
 `rollout_check` (the default) the candidates' actions are also rolled out through the learned
 dynamics models (gsc.planning.rollout): the rollout's feasibility counts as one more check, so
@@ -203,12 +204,20 @@ def plan(
               + clear_strokes(problem.skeleton, scene, actions, moved) + reachable_places(problem.skeleton, scene, actions, moved))
     if r_states is not None:
         checks = checks + effects_hold(problem.skeleton, scene, r_states)
-    ranking = rank(scores, states, r_scores, r_states, checks)
+    ranking = rank(scores, states if r_states is None else states[:, : _nodes_before_stroke(problem.skeleton)], r_scores, r_states, checks)
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
         np.stack(frames) if frames else None, time.perf_counter() - start_time, {"sampling_s": sampling},
     )
+
+
+def _nodes_before_stroke(skeleton) -> int:
+    """How many leading nodes of the chain come before its first pull or push (all K + 1 without
+    one). The chain's states after a stroke are too far from what the actions do (12 cm after
+    hook_reach/2's pull) to be checked for interpenetration; where the rollout is there, it is
+    checked instead (hook_reach/2 0.43 -> 0.52 over 100 trials)."""
+    return next((k for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")), len(skeleton)) + 1
 
 
 def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,
