@@ -1,6 +1,7 @@
 """Physical sanity of candidate chains: solid parts that interpenetrate at a predicted state, box
 grasps the open fingers cannot straddle, places whose hand comes down on a neighbour, pulls or
-pushes that sweep one, and strokes whose effect the rollout of the actions does not show.
+pushes that sweep one, strokes whose effect the rollout of the actions does not show, and places
+that leave an object out of reach of the pick that needs it again.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
@@ -18,26 +19,28 @@ that follows cannot let go of it.
 
 The hand check follows each candidate's actions through the chain: a pick fixes where the object
 sits in the hand (objects do not slip), a place where it goes, and so where the hand comes down to
-let go; a pull or push moves things where the chain predicts. A place is clear when the hand's
-body and its open fingers (`gsc.world.primitives.pick.hand_levels`) and the object it sets down,
-seen from above, keep `HAND_CLEARANCE` from every object that reaches higher than their lowest
-points. In the planner's own constrained_packing/1 plans (40 trials, 81 places executed), places
-whose hand came within 1 cm of such an object hit a neighbour on the way down 29 times in 32,
-those 1-3 cm away 5 in 13, those further 1 in 36. A chain is credited with the fraction of its
-places that are clear: in packing four boxes few chains have them all.
+let go; a pull or push moves things where the given states put them (the planner gives the
+rollout's). A place is clear when the hand's body and its open fingers
+(`gsc.world.primitives.pick.hand_levels`) and the object it sets down, seen from above, keep
+`HAND_CLEARANCE` from every object that reaches higher than their lowest points. In the planner's
+own constrained_packing/1 plans (40 trials, 81 places executed), places whose hand came within 1
+cm of such an object hit a neighbour on the way down 29 times in 32, those 1-3 cm away 5 in 13,
+those further 1 in 36. A chain is credited with the fraction of its places that are clear: in
+packing four boxes few chains have them all.
 
 The stroke check follows the same walk to each pull and push and sweeps the hook, the hand
-holding it and the stroked object along the stroke (`gsc.world.primitives.hook.HookStroke.clearance`).
-In 100 hook_reach/2 plans the chosen pull's sweep came within 0.2 cm of the blue box or the rack
-in every one of the 47 whose pull disturbed them or came down on them, and 0.9 cm or more from
-everything in 18 of the 21 that succeeded.
+holding it and the stroked object along the stroke, a push's rack counting by its legs
+(`gsc.world.primitives.hook.HookStroke.clearance`). In 100 hook_reach/2 plans the chosen pull's
+sweep came within 0.2 cm of the blue box or the rack in every one of the 47 whose pull disturbed
+them or came down on them, and 0.9 cm or more from everything in 18 of the 21 that succeeded; in
+60 rearrangement_push/1 plans all 12 pushes that moved the rack came within 0.2 cm of a leg.
 
 The effects check reads the states after the strokes, which claim where they leave their object
 (a pull: in the workspace; a push: under the rack), from the rollout of the actions through the
-dynamics models, which follow the actions far more closely than the chain's own states. In 40 rearrangement_push/1 plans, 9 of the 19 whose rollout had the box under the
-rack succeeded, 1 of the 21 whose rollout did not; 39 of the 40 had a candidate of 16 that did.
+dynamics models, which follow the actions far more closely than the chain's own states. In 40
+rearrangement_push/1 plans, 9 of the 19 whose rollout had the box under the rack succeeded, 1 of
+the 21 whose rollout did not; 39 of the 40 had a candidate of 16 that did.
 """
-
 from __future__ import annotations
 
 import numpy as np
