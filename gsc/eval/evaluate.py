@@ -66,12 +66,12 @@ class EvalConfig:
 _LIBRARIES: dict = {}
 
 
-def _library(root, skills: tuple[str, ...], precision: str | None):
-    """The skill models a task needs (loaded once per worker process)."""
-    key = (root, skills, precision)
+def task_library(config: EvalConfig, task) -> SkillLibrary:
+    """The skill models a task needs, at the config's precision (loaded once per worker process)."""
+    key = (config.models, tuple(sorted({step.primitive for step in task.steps})), config.precision)
     if key not in _LIBRARIES:
         torch.set_num_threads(1)
-        _LIBRARIES[key] = SkillLibrary.load(root, skills, precision)
+        _LIBRARIES[key] = SkillLibrary.load(*key)
     return _LIBRARIES[key]
 
 
@@ -128,7 +128,7 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
                           failed_step=None, failed_primitive=None,
                           reason="" if result.success else ("goal not met: " + ", ".join(result.goal_failures) if result.goal_failures else "no step sequence found"))
             return record
-        library = _library(config.models, tuple(sorted({step.primitive for step in task.steps})), config.precision)
+        library = task_library(config, task)
         generator = torch.Generator().manual_seed(seed)
         if config.closed_loop:
             return {**record, **_closed_loop_trial(config, task, scene, world, library, generator, seed, start)}

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gsc.eval.evaluate import EvalConfig, _library
+from gsc.eval.evaluate import EvalConfig, task_library
 from gsc.execution.sim import SimExecutor
 from gsc.planning.planner import PlanParams, plan
 from gsc.world import predicates as P
@@ -53,7 +53,7 @@ def replay(config: EvalConfig, trial: dict):
     """(the scene, the plan, the execution result) of one trial, planned again from its seed."""
     task = get(config.task)
     scene = sample_scene(task, trial["seed"])
-    library = _library(config.models, tuple(sorted({s.primitive for s in task.steps})), config.precision)
+    library = task_library(config, task)
     with TableWorld() as world:
         p = plan(scene, task.skeleton, PlanParams(**config.plan), torch.Generator().manual_seed(trial["seed"]), library)
         return scene, p, SimExecutor(world).run(scene, p.skeleton, p.actions)
