@@ -3,7 +3,10 @@
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from gsc.world import footprint as F
 from gsc.world import predicates as P
 from gsc.world.poses import Pose, from_axis_angle
 from gsc.world.scene import Grasp, Scene, make_object, resting_pose
@@ -94,3 +97,13 @@ def test_inhand_and_parse_errors():
                      ("on(red_box, sofa)", "no object named")):
         with pytest.raises(ValueError, match=msg):
             P.holds(s, bad)
+
+
+rects = st.builds(F.Rect, st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5)),
+                  st.tuples(st.floats(0.005, 0.2), st.floats(0.005, 0.2)), st.floats(-math.pi, math.pi))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(rects, rects), max_size=40))
+def test_the_pruned_nearest_distance_is_the_smallest_of_all_pairs(pairs):
+    assert F.nearest(pairs) == min((F.distance(a, b) for a, b in pairs), default=math.inf)

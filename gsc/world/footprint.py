@@ -81,6 +81,25 @@ def distance(a: Rect, b: Rect) -> float:
     return min(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca))
 
 
+def nearest(pairs) -> float:
+    """The smallest `distance` over pairs of rectangles (inf for none).
+
+    A stroke's sweep makes hundreds of pairs, so they are measured in the order of a lower bound on
+    their distance (the gap between their circumscribed circles), and once that bound passes the
+    nearest distance found the rest cannot come closer and are not measured: the result is the same."""
+    if not pairs:
+        return math.inf
+    centres = np.array([(a.center, b.center) for a, b in pairs], dtype=float)  # (pairs, 2, 2)
+    radii = np.array([(math.hypot(*a.half), math.hypot(*b.half)) for a, b in pairs])
+    bound = np.linalg.norm(centres[:, 0] - centres[:, 1], axis=1) - radii.sum(axis=1)
+    best = math.inf
+    for i in np.argsort(bound, kind="stable"):
+        if bound[i] - 1e-9 >= best:  # this pair and every later one are at least this far apart
+            break
+        best = min(best, distance(*pairs[i]))
+    return best
+
+
 def _segments_cross(p, q, a, b) -> bool:
     def cross(o, u, v):
         return (u[0] - o[0]) * (v[1] - o[1]) - (u[1] - o[1]) * (v[0] - o[0])

@@ -63,8 +63,9 @@ def distance_to(rect: F.Rect, o: SceneObject) -> float:
 def nearest(levels, objects) -> float:
     """The smallest distance seen from above from moving parts, each (footprint, lowest z, highest
     z), to the objects that share their heights (inf when none does)."""
-    return min((distance_to(rect, o) for rect, low, high in levels for o in objects if top_z(o) > low and bottom_z(o) < high),
-               default=math.inf)
+    solid = [(shapes(o), bottom_z(o), top_z(o)) for o in objects]
+    return F.nearest([(rect, part) for rect, low, high in levels for parts, bottom, top in solid
+                      if top > low and bottom < high for part in parts])
 
 
 def clearance(a: SceneObject, b: SceneObject) -> float:

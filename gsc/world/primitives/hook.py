@@ -117,7 +117,7 @@ class HookStroke(Primitive):
         start, stop = self.hook_poses(scene, obj.name, physical)
         travel = np.subtract(stop.position, start.position)
         a = np.array(obj.pose.position)
-        b = a + travel * [1.0, 1.0, 0.0] if end is None else np.asarray(end, dtype=float)
+        b = a + travel if end is None else np.asarray(end, dtype=float)  # the stroke runs level
         hook_top = start.position[2] + O.HOOK_SIZE[2] / 2
         levels = []
         for f in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(travel) / STROKE_SAMPLE)) + 1)):
@@ -127,8 +127,7 @@ class HookStroke(Primitive):
             levels += [(r, 0.0, P.top_z(obj)) for r in P.shapes(replace(obj, pose=Pose.make(a + f * (b - a), obj.pose.orientation)))]
         legs = [leg for name in args[2:] for leg in P.legs(scene.get(name))]  # a push's rack
         low = [rect for rect, _, high in levels if high < O.RACK_CLEARANCE]  # what passes under its top
-        return min(P.nearest(levels, [o for o in scene.objects if o.name not in args]),
-                   min((F.distance(rect, leg) for rect in low for leg in legs), default=math.inf))
+        return min(P.nearest(levels, [o for o in scene.objects if o.name not in args]), F.nearest([(r, leg) for r in low for leg in legs]))
 
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
         return self.unscale(self.stroke(scene, args, self.theta))
