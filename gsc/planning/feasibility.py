@@ -209,9 +209,9 @@ def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's strokes whose effect on their object holds at the state after
     them (canonical, (N, K + 1, rows, F): the rollout of the actions, where this check has its
     use): a pull leaves it in the workspace, a push under the rack (their symbolic effects; 1 for
-    a chain without strokes). Places are left out: checking
-    that the rollout has a box on the rack lowered constrained_packing/2 from 0.54 to 0.46 (100
-    trials), the place dynamics being too coarse at the rack's edge."""
+    a chain without strokes). Places are left out: checking that the rollout has a box on the rack
+    lowered constrained_packing/2 from 0.54 to 0.46 (100 trials), the place dynamics being too
+    coarse at the rack's edge."""
     claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")]
     if not claims:
         return np.ones(states.shape[0])
