@@ -49,7 +49,7 @@ from gsc.world import encoding as E
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
-from gsc.world.primitives import PRIMITIVES
+from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.primitives.pick import box_grasp_fits, hand_levels
 from gsc.world.scene import Scene, SceneObject
 
@@ -192,13 +192,13 @@ def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarra
     `STROKE_CLEARANCE` from the objects they should leave alone (`HookStroke.clearance`, the
     stroked object carried to where `states` put it; 1 for a chain without strokes); arguments as
     for `clear_places`."""
-    strokes = sum(step.primitive in ("pull", "push") for step in skeleton)
+    strokes = sum(step.primitive in STROKES for step in skeleton)
     if not strokes:
         return np.ones(actions.shape[0])
     clear = np.zeros(actions.shape[0])
     for n in range(actions.shape[0]):
         for k, step, before, after, held in _walk(skeleton, scene, actions[n], states[n]):
-            if step.primitive in ("pull", "push") and held is not None:
+            if step.primitive in STROKES and held is not None:
                 prim = PRIMITIVES[step.primitive]
                 end = after.get(step.args[0]).pose.position
                 clear[n] += prim.clearance(before, step.args, prim.scale(actions[n, k]), held, end) >= STROKE_CLEARANCE
@@ -212,7 +212,7 @@ def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
     a chain without strokes). Places are left out: checking that the rollout has a box on the rack
     lowered constrained_packing/2 from 0.54 to 0.46 (100 trials), the place dynamics being too
     coarse at the rack's edge."""
-    claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")]
+    claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in STROKES]
     if not claims:
         return np.ones(states.shape[0])
     held = np.zeros(states.shape[0])

@@ -33,6 +33,7 @@ from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, 
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
+from gsc.world.primitives import STROKES
 from gsc.world.scene import Scene
 from gsc.world.skeleton import Skeleton
 
@@ -217,7 +218,7 @@ def _nodes_before_stroke(skeleton) -> int:
     one). The chain's states after a stroke are too far from what the actions do (12 cm after
     hook_reach/2's pull) to be checked for interpenetration; where the rollout is there, it is
     checked instead (hook_reach/2 0.43 -> 0.52 over 100 trials)."""
-    return next((k for k, step in enumerate(skeleton) if step.primitive in ("pull", "push")), len(skeleton)) + 1
+    return next((k for k, step in enumerate(skeleton) if step.primitive in STROKES), len(skeleton)) + 1
 
 
 def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,

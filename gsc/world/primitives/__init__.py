@@ -1,11 +1,12 @@
 """The four parameterised primitives: pick, place, pull, push."""
 
 from gsc.world.primitives.base import Outcome, Primitive, PrimitiveError
-from gsc.world.primitives.hook import Pull, Push
+from gsc.world.primitives.hook import HookStroke, Pull, Push
 from gsc.world.primitives.pick import Pick
 from gsc.world.primitives.place import Place
 
 PRIMITIVES: dict[str, Primitive] = {p.name: p for p in (Pick(), Place(), Pull(), Push())}
+STROKES = tuple(name for name, p in PRIMITIVES.items() if isinstance(p, HookStroke))  # the hook strokes: pull, push
 
 
 def get(name: str) -> Primitive:
@@ -15,4 +16,4 @@ def get(name: str) -> Primitive:
         raise PrimitiveError(f"unknown primitive {name!r} (known: {', '.join(PRIMITIVES)})") from None
 
 
-__all__ = ["PRIMITIVES", "Outcome", "Primitive", "PrimitiveError", "get"]
+__all__ = ["PRIMITIVES", "STROKES", "Outcome", "Primitive", "PrimitiveError", "get"]
