@@ -11,9 +11,11 @@ from gsc.diffusion.known import Known
 from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
-from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, reachable_places
+from gsc.planning.feasibility import (HAND_CLEARANCE, clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, place_room,
+                                      reachable_places)
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
 from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -108,6 +110,32 @@ def test_guidance_runs_through_the_networks(library):
     assert np.isfinite(p.candidate_actions).all()
     with pytest.raises(ValueError, match="field 'weight'"):
         PlanParams(constraints=({"kind": "spread_placements", "weight": -1.0},))
+
+
+def test_refinement_makes_room_for_the_hand_and_moves_the_placed_boxes_with_it(library):
+    task = TASKS["constrained_packing/2"]
+    scene = sample_scene(task, 0)
+    clear = ({"kind": "clear_places"},)
+    drawn = plan(scene, task.skeleton, PlanParams(candidates=6, steps=2, alpha=0.0, constraints=clear), torch.Generator().manual_seed(0), library)
+    refined = plan(scene, task.skeleton, PlanParams(candidates=6, steps=2, alpha=0.0, constraints=clear, refine=150),
+                   torch.Generator().manual_seed(0), library)
+    before = place_room(drawn.skeleton, scene, drawn.candidate_actions, drawn.candidate_states)
+    after = place_room(refined.skeleton, scene, refined.candidate_actions, refined.candidate_states)
+    assert (after >= HAND_CLEARANCE).sum() >= (before >= HAND_CLEARANCE).sum() + 2  # of 12 places onto a rack (the first is always clear)
+    assert np.abs(refined.candidate_actions).max() <= 1.0
+    picks = [k for k, step in enumerate(refined.skeleton) if step.primitive == "pick"]
+    np.testing.assert_array_equal(refined.candidate_actions[:, picks], drawn.candidate_actions[:, picks])  # picks stay as drawn
+    place = PRIMITIVES["place"]
+    for k, step in enumerate(refined.skeleton):
+        if step.primitive == "place":
+            obj, target = step.args
+            for n in range(6):  # the state after the place has the box where the place's action puts it, up to its next move
+                where = place.object_pose(scene, obj, target, place.scale(refined.candidate_actions[n, k])).position
+                for node in range(k + 1, len(refined.skeleton) + 1):
+                    got = E.decode(refined.candidate_states[n, node], scene).get(obj).pose.position
+                    np.testing.assert_allclose(got[:2], where[:2], atol=2e-3)
+    with pytest.raises(PlanningError, match="refine"):
+        PlanParams(refine=-1)
 
 
 def test_bad_parameters_and_skeletons(library):

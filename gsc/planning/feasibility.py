@@ -132,7 +132,7 @@ def grasps_fit(skeleton, scene: Scene, actions: np.ndarray) -> np.ndarray:
     return fits
 
 
-def _walk(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray):
+def walk(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray):
     """Follow one candidate's actions (K, A) through the chain: yields (step index, step, the scene
     before it, the scene after it, the held object's pose in the tool frame before it or None). A
     pick fixes where the object sits in the hand (objects do not slip), a place sets it down where
@@ -152,37 +152,43 @@ def _walk(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray):
         yield k, step, before, current, held
 
 
-def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """(N,) the fraction of the chain's places whose hand, letting go, keeps `HAND_CLEARANCE` from
-    everything that reaches up to it (1 for a chain without places); actions (N, K, A)
-    normalised, states (N, K + 1, rows, F) canonical: where pulls and pushes leave things (the
-    chain's predicted states, or better the rollout of its actions through the dynamics models)."""
-    places = sum(step.primitive == "place" for step in skeleton)
-    if not places:
-        return np.ones(actions.shape[0])
-    clear = np.zeros(actions.shape[0])
+def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N, places) the least distance (m) from the hand letting go at each of the chain's places, and
+    the object it sets down, to anything that reaches up to them (+inf: nothing does; -inf: the hand
+    holds nothing to place); actions (N, K, A) normalised, states (N, K + 1, rows, F) canonical:
+    where pulls and pushes leave things (the chain's predicted states, or better the rollout of its
+    actions through the dynamics models). `gsc.planning.clearance` is the same in torch."""
+    places = [k for k, step in enumerate(skeleton) if step.primitive == "place"]
+    room = np.full((actions.shape[0], len(places)), -np.inf)
     for n in range(actions.shape[0]):
-        for _, step, _, after, held in _walk(skeleton, scene, actions[n], states[n]):
+        for k, step, _, after, held in walk(skeleton, scene, actions[n], states[n]):
             if step.primitive != "place" or held is None:
                 continue
             obj, target = step.args
             placed = after.get(obj)
             levels = hand_levels(placed.pose * held.inverse()) + [(r, P.bottom_z(placed), np.inf) for r in P.shapes(placed)]
-            clear[n] += P.nearest(levels, [o for o in after.objects if o.name not in (obj, target)]) >= HAND_CLEARANCE
-    return clear / places
+            room[n, places.index(k)] = P.nearest(levels, [o for o in after.objects if o.name not in (obj, target)])
+    return room
+
+
+def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's places whose hand, letting go, keeps `HAND_CLEARANCE` from
+    everything that reaches up to it (1 for a chain without places); arguments as for `place_room`."""
+    room = place_room(skeleton, scene, actions, states)
+    return (room >= HAND_CLEARANCE).mean(1) if room.shape[1] else np.ones(actions.shape[0])
 
 
 def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's places of an object that a later step picks up again which
     set it down inside the workspace, where the pick can reach it (1 for a chain without such
-    places); arguments as for `clear_places`."""
+    places); arguments as for `place_room`."""
     later = [k for k, step in enumerate(skeleton) if step.primitive == "place"
              and any(s.primitive == "pick" and s.args[0] == step.args[0] for s in skeleton[k + 1:])]
     if not later:
         return np.ones(actions.shape[0])
     inside = np.zeros(actions.shape[0])
     for n in range(actions.shape[0]):
-        for k, step, _, after, _ in _walk(skeleton[: later[-1] + 1], scene, actions[n], states[n]):
+        for k, step, _, after, _ in walk(skeleton[: later[-1] + 1], scene, actions[n], states[n]):
             inside[n] += k in later and P.inworkspace(after, step.args[0])
     return inside / len(later)
 
@@ -191,13 +197,13 @@ def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarra
     """(N,) the fraction of the chain's pulls and pushes whose hook, hand and stroked object keep
     `STROKE_CLEARANCE` from the objects they should leave alone (`HookStroke.clearance`, the
     stroked object carried to where `states` put it; 1 for a chain without strokes); arguments as
-    for `clear_places`."""
+    for `place_room`."""
     strokes = sum(step.primitive in STROKES for step in skeleton)
     if not strokes:
         return np.ones(actions.shape[0])
     clear = np.zeros(actions.shape[0])
     for n in range(actions.shape[0]):
-        for k, step, before, after, held in _walk(skeleton, scene, actions[n], states[n]):
+        for k, step, before, after, held in walk(skeleton, scene, actions[n], states[n]):
             if step.primitive in STROKES and held is not None:
                 prim = PRIMITIVES[step.primitive]
                 end = after.get(step.args[0]).pose.position

@@ -19,6 +19,7 @@ from torch import Tensor
 
 from gsc.diffusion.chain import ChainLayout, Link
 from gsc.diffusion.known import Known
+from gsc.planning.clearance import place_clearance
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene
@@ -51,6 +52,10 @@ class ChainProblem:
 
     def row_of(self, obj: str) -> int:
         return 1 + E.canonical_order(self.scene).index(obj)
+
+    def rows_moved_by(self, k: int) -> set[int]:
+        """The rows step k (1-based) moves: the end effector and its primitive's moved arguments."""
+        return _moved_rows(self.scene, self.skeleton[k - 1])
 
     def left_alone(self, k: int) -> np.ndarray:
         """(R,) bool: the occupied rows that step k (1-based) does not move."""
@@ -135,6 +140,13 @@ class TableChainView:
 
     def place_steps(self) -> list[int]:
         return [k + 1 for k, s in enumerate(self.problem.skeleton) if s.primitive == "place"]
+
+    def place_clearance(self) -> tuple[Tensor, Tensor]:
+        """(N, places) each, in the order of `place_steps`: the hand's room at each place step and how
+        far inside a rack's edges its object stays (m; gsc.planning.clearance)."""
+        layout = self.problem.layout
+        states = layout.states(self.x0).reshape(self.x0.shape[0], self.num_nodes, E.ROWS, E.F)
+        return place_clearance(self.problem.scene, self.problem.skeleton, layout.actions(self.x0), states)
 
     def placement(self, step: int) -> Tensor:
         """xy where place step `step` (1-based link number) puts its object: its position after the step."""
