@@ -1,4 +1,4 @@
-"""The Parameters tab: gamma (global and per link), alpha, sampler, steps, candidates, seed; constraints.
+"""The Parameters tab: gamma (global and per link), alpha, sampler, steps, candidates, refinement, seed; constraints.
 
 Constraints come from the library (`gsc.diffusion.constraints`): pick a kind, Add, then edit its
 fields (objects from dropdowns, numbers and lists as text); every edit is checked at once and the
@@ -49,6 +49,8 @@ class ParamsPanel:
         self.steps = gui.add_number("Steps", st.steps, min=1, max=1024, step=1)
         self.candidates = gui.add_number("Candidates", st.candidates, min=1, max=256, step=1)
         self.corrector = gui.add_number("Langevin steps", st.corrector, min=0, max=16, step=1)
+        self.refine = gui.add_number("Refine steps", st.refine, min=0, max=10000, step=10,
+                                     hint="Gradient steps on the drawn actions towards the constraints (clear_places)")
         self.seed = gui.add_number("Sampler seed", st.seed, min=0, max=2**31 - 1, step=1)
         self._links_k: int | None = None
 
@@ -59,13 +61,15 @@ class ParamsPanel:
         self.steps.on_update(on(lambda e: studio.update_settings(steps=number(self.steps, int))))
         self.candidates.on_update(on(lambda e: studio.update_settings(candidates=number(self.candidates, int))))
         self.corrector.on_update(on(lambda e: studio.update_settings(corrector=number(self.corrector, int))))
+        self.refine.on_update(on(lambda e: studio.update_settings(refine=number(self.refine, int))))
         self.seed.on_update(on(lambda e: studio.update_settings(seed=number(self.seed, int))))
 
     def refresh(self) -> None:
         st = self.studio.state.settings
         for handle, value in (
             (self.gamma, st.gamma), (self.per_link, st.per_link), (self.alpha, st.alpha), (self.sampler, st.sampler),
-            (self.steps, st.steps), (self.candidates, st.candidates), (self.corrector, st.corrector), (self.seed, st.seed),
+            (self.steps, st.steps), (self.candidates, st.candidates), (self.corrector, st.corrector), (self.refine, st.refine),
+            (self.seed, st.seed),
         ):
             if handle.value != value:
                 handle.value = value

@@ -38,6 +38,7 @@ class Settings:
     steps: int = DEFAULT_STEPS["fast"]
     candidates: int = 32
     corrector: int = 0
+    refine: int = 0  # Adam steps on the drawn actions towards the constraints (PlanParams.refine)
     seed: int = 0
 
 
@@ -195,7 +196,8 @@ def plan_params(state: StudioState) -> PlanParams:
     gammas = tuple(s.gammas[: len(state.skeleton)]) if s.per_link else None
     return PlanParams(
         gamma=float(s.gamma), gammas=gammas, alpha=float(s.alpha), constraints=tuple(dict(c.spec) for c in state.constraints),
-        sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), trace=True,
+        sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), refine=int(s.refine),
+        trace=True,
     )
 
 
@@ -205,7 +207,7 @@ def apply_params(state: StudioState, params: PlanParams) -> None:
     state.settings = Settings(
         gamma=params.gamma, per_link=params.gammas is not None, gammas=resized(list(params.gammas or ()), K, params.gamma),
         alpha=params.alpha, sampler=params.sampler, steps=params.num_steps, candidates=params.candidates,
-        corrector=params.corrector, seed=state.settings.seed,
+        corrector=params.corrector, refine=params.refine, seed=state.settings.seed,
     )
     state.constraints = [ConstraintEntry(dict(c)) for c in params.constraints]
     recheck_constraints(state)
@@ -231,6 +233,8 @@ def default_constraint(kind: str, scene: Scene, skeleton) -> dict:
     x, y = (scene.get(obj).pose.position[:2] if scene.has(obj) and obj != O.TABLE else (0.5, 0.0))
     if kind == "spread_placements":
         return {"kind": kind, "weight": 1.0}
+    if kind == "clear_places":
+        return {"kind": kind, "min_distance": 0.03, "weight": 100.0}
     if kind == "inside_region":
         return {"kind": kind, "node": -1, "obj": obj, "low": [0.40, -0.15], "high": [0.60, 0.15], "weight": 1.0}
     if kind == "keep_away":

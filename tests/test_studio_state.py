@@ -107,6 +107,20 @@ def test_constraints_are_checked_against_the_library_scene_and_chain(state):
     assert len(S.plan_params(state).constraints) == 3
 
 
+def test_every_constraint_kind_starts_from_a_usable_spec_and_refinement_reaches_the_planner(state):
+    for kind in S.CONSTRAINT_KINDS:
+        spec = S.default_constraint(kind, state.scene, state.skeleton)
+        assert spec["kind"] == kind
+    clear = S.add_constraint(state, "clear_places")
+    assert clear.error is None  # hook_reach/1 sets the hook down once
+    state.settings.refine = 150
+    params = S.plan_params(state)
+    assert params.refine == 150 and params.constraints[0]["kind"] == "clear_places"
+    state.settings.refine = 0
+    S.apply_params(state, params)
+    assert state.settings.refine == 150
+
+
 def test_field_text_round_trip():
     for text, hint, value in (("0.4, -0.2", tuple[float, ...], [0.4, -0.2]), ("", float | None, None), ("3", int, 3),
                               ("2, 4", tuple[int, ...] | None, [2, 4]), ("hook", str, "hook")):
