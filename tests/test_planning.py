@@ -138,6 +138,26 @@ def test_refinement_makes_room_for_the_hand_and_moves_the_placed_boxes_with_it(l
         PlanParams(refine=-1)
 
 
+def test_places_from_states_set_each_box_down_where_the_chain_has_it(library):
+    task = TASKS["rearrangement_push/2"]  # places of the hook and a box on the table, then a push
+    scene = sample_scene(task, 0)
+    p = plan(scene, task.skeleton, PlanParams(candidates=6, steps=2, places_from_states=True), torch.Generator().manual_seed(0), library)
+    place, checked = PRIMITIVES["place"], 0
+    for k, step in enumerate(p.skeleton):
+        if step.primitive != "place":
+            continue
+        obj, target = step.args
+        for n in range(6):
+            a = p.candidate_actions[n, k]
+            if np.abs(a[:2]).max() >= 1.0:  # the chain put it beyond the place's range: clipped
+                continue
+            where = place.object_pose(scene, obj, target, place.scale(a))
+            predicted = E.decode(p.candidate_states[n, k + 1], scene).get(obj).pose
+            np.testing.assert_allclose(where.position[:2], predicted.position[:2], atol=2e-3)
+            checked += 1
+    assert checked >= 4
+
+
 def test_bad_parameters_and_skeletons(library):
     scene = sample_scene("hook_reach/1", 0)
     with pytest.raises(PlanningError, match="gamma"):

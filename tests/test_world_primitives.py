@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gsc.eval.evaluate import trial_seed
 from gsc.world import predicates as P
@@ -157,3 +159,19 @@ def test_a_push_turned_into_the_racks_legs_is_not_clear(world):
     assert run(world, PUSH, held, args, PUSH.unscale(square)).success
     assert PUSH.clearance(held, args, turned) == 0.0  # ... turned 30 degrees it runs into one
     assert "rack was moved" in run(world, PUSH, held, args, PUSH.unscale(turned)).reason
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.sampled_from([("constrained_packing/2", "red_box", "rack"), ("rearrangement_push/1", "yellow_box", "table"),
+                        ("hook_reach/1", "hook", "table")]),
+       st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4))
+def test_params_for_inverts_where_a_place_puts_its_object(case, params):
+    task, obj, target = case
+    scene = sample_scene(TASKS[task], 3)
+    place = PRIMITIVES["place"]
+    pose = place.object_pose(scene, obj, target, place.scale(params))
+    back = place.params_for(scene, obj, target, pose, place.scale(params)[2])
+    again = place.object_pose(scene, obj, target, place.scale(back))
+    np.testing.assert_allclose(again.position, pose.position, atol=1e-6)
+    turn = 2 * math.pi / (1 if obj == "hook" else 2)  # a box turned by half a turn is the same box
+    assert abs(math.remainder(again.yaw - pose.yaw, turn)) < 1e-6

@@ -33,7 +33,7 @@ from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, 
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
-from gsc.world.primitives import STROKES
+from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.scene import Scene
 from gsc.world.skeleton import Skeleton
 
@@ -58,6 +58,7 @@ class PlanParams:
     candidates: int = 32
     rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
     refine: int = 0  # gradient steps on the sampled actions towards the constraints (`refine_actions`; 0: none)
+    places_from_states: bool = False  # set each place's action from where the chain's next state has its object
     trace: bool = False
 
     def __post_init__(self):
@@ -165,18 +166,17 @@ def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Gen
     corrector = Langevin(params.corrector) if params.corrector else None
     with torch.inference_mode(not guiding):
         x0 = SAMPLERS[params.sampler](eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector)
-    x0 = problem.known.project(x0.detach()).clamp(-1.0, 1.0)
-    if params.refine and params.constraints:
-        x0 = refine_actions(problem, x0, compile_constraints(params.constraints, lambda x: TableChainView(problem, x)), params.refine)
-    return x0
+    return problem.known.project(x0.detach()).clamp(-1.0, 1.0)
 
 
 REFINE_RATE = 0.02  # Adam's step on the normalised actions
 
 
-def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int) -> torch.Tensor:
+def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, seen: torch.Tensor | None = None) -> torch.Tensor:
     """The sampled chains with their actions moved `steps` Adam steps up log h, the states left as
-    they are but for where the places now put their objects (`settle_places`).
+    they are but for where the places now put their objects (`settle_places`). log h reads the
+    chain's own states, or `seen` (N, K + 1, S) where given: the rollout of the drawn actions,
+    which says where a pull left the box that the hook is then set down beside.
 
     Guidance bends the sampler's path and so must stay gentle (clear_places guidance at weight 100
     on constrained_packing/1 left 44 % of the candidates with a place at the end of its range and
@@ -188,10 +188,11 @@ def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int) -
     had one."""
     actions = problem.layout.actions(x0).clone().requires_grad_(True)
     states = problem.layout.states(x0)
+    read = states if seen is None else seen
     optimiser = torch.optim.Adam([actions], lr=REFINE_RATE)
     for _ in range(steps):
         optimiser.zero_grad()
-        (-log_h(problem.layout.join(states, actions)).sum()).backward()
+        (-log_h(problem.layout.join(read, actions)).sum()).backward()
         optimiser.step()
     refined = actions.detach().clamp(-1.0, 1.0)
     settled = settle_places(problem, refined.numpy(), states.numpy().reshape(x0.shape[0], -1, E.ROWS, E.F))
@@ -221,7 +222,15 @@ def plan(
 
     t0 = time.perf_counter()
     x0 = sample_chain(problem, params, generator, library, record)
-    sampling = time.perf_counter() - t0
+    timings = {"sampling_s": time.perf_counter() - t0}
+    if params.places_from_states:
+        x0 = places_from_states(problem, x0)
+    if params.refine and params.constraints:
+        t0 = time.perf_counter()
+        seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
+        log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
+        x0 = refine_actions(problem, x0, log_h, params.refine, seen)
+        timings["refine_s"] = time.perf_counter() - t0
     scores = score_candidates(problem, x0, library)  # (N, K)
     N, K = params.candidates, problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
@@ -242,8 +251,26 @@ def plan(
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
-        np.stack(frames) if frames else None, time.perf_counter() - start_time, {"sampling_s": sampling},
+        np.stack(frames) if frames else None, time.perf_counter() - start_time, timings,
     )
+
+
+def places_from_states(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
+    """The chains with every place's action replaced by the one that sets its object down where the
+    chain's state after it has the object (its release height kept): the later links were drawn
+    against that state, so the plan then does what they expect."""
+    place = PRIMITIVES["place"]
+    actions = problem.layout.actions(x0).clone()  # (N, K, A)
+    states = problem.layout.states(x0).numpy().reshape(x0.shape[0], -1, E.ROWS, E.F)
+    for k, step in enumerate(problem.skeleton):
+        if step.primitive != "place":
+            continue
+        obj, target = step.args
+        for n in range(x0.shape[0]):
+            pose = E.decode(states[n, k + 1], problem.scene).get(obj).pose
+            z = place.scale(actions[n, k].numpy())[2]
+            actions[n, k] = torch.as_tensor(place.params_for(problem.scene, obj, target, pose, z), dtype=actions.dtype)
+    return problem.layout.join(problem.layout.states(x0), actions)
 
 
 def settle_places(problem: ChainProblem, actions: np.ndarray, states: np.ndarray) -> np.ndarray:

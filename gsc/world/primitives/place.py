@@ -124,6 +124,16 @@ class Place(Primitive):
         v = 2.0 * (y - y0) / (y1 - y0) - 1.0
         return np.clip(np.array([u, v, *self.unscale((0.0, 0.0, z, yaw))[2:]]), -1.0, 1.0)
 
+    def params_for(self, scene: Scene, obj: str, target: str, pose: Pose, z: float) -> np.ndarray:
+        """The parameters that set `obj` down at `pose` (its xy and yaw; released `z` above the
+        target): the inverse of `object_pose`, a box's yaw taken modulo its half turn into range."""
+        t = scene.get(target)
+        frame = Pose.from_xyz_yaw(*t.pose.position[:2], 0.0, t.pose.yaw) if t.kind == "rack" else Pose()
+        x, y, _ = frame.inverse().transform(pose.position)
+        turn = 2.0 * math.pi / O.symmetry(scene.get(obj).kind)
+        yaw = (pose.yaw - frame.yaw + turn / 2.0) % turn - turn / 2.0
+        return self.params_at(scene, target, float(x), float(y), z, yaw)
+
     def room(self, scene: Scene, obj: str, target: str, params: np.ndarray) -> float:
         """How much room the placed object has: its smallest distance to another object minus the gap it needs."""
         pose = self.object_pose(scene, obj, target, self.scale(params))
