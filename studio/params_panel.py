@@ -1,4 +1,5 @@
-"""The Parameters tab: gamma (global and per link), alpha, sampler, steps, candidates, refinement, seed; constraints.
+"""The Parameters tab: gamma (global and per link), alpha, sampler, steps, candidates, what is done to
+the drawn places (refinement, from states), seed; constraints.
 
 Constraints come from the library (`gsc.diffusion.constraints`): pick a kind, Add, then edit its
 fields (objects from dropdowns, numbers and lists as text); every edit is checked at once and the
@@ -51,6 +52,8 @@ class ParamsPanel:
         self.corrector = gui.add_number("Langevin steps", st.corrector, min=0, max=16, step=1)
         self.refine = gui.add_number("Refine steps", st.refine, min=0, max=10000, step=10,
                                      hint="Gradient steps on the drawn actions towards the constraints (clear_places)")
+        self.from_states = gui.add_checkbox("Places from states", st.places_from_states,
+                                            hint="Set a place whose object is used again where the chain's next state has it")
         self.seed = gui.add_number("Sampler seed", st.seed, min=0, max=2**31 - 1, step=1)
         self._links_k: int | None = None
 
@@ -62,6 +65,7 @@ class ParamsPanel:
         self.candidates.on_update(on(lambda e: studio.update_settings(candidates=number(self.candidates, int))))
         self.corrector.on_update(on(lambda e: studio.update_settings(corrector=number(self.corrector, int))))
         self.refine.on_update(on(lambda e: studio.update_settings(refine=number(self.refine, int))))
+        self.from_states.on_update(on(lambda e: studio.update_settings(places_from_states=bool(self.from_states.value))))
         self.seed.on_update(on(lambda e: studio.update_settings(seed=number(self.seed, int))))
 
     def refresh(self) -> None:
@@ -69,7 +73,7 @@ class ParamsPanel:
         for handle, value in (
             (self.gamma, st.gamma), (self.per_link, st.per_link), (self.alpha, st.alpha), (self.sampler, st.sampler),
             (self.steps, st.steps), (self.candidates, st.candidates), (self.corrector, st.corrector), (self.refine, st.refine),
-            (self.seed, st.seed),
+            (self.from_states, st.places_from_states), (self.seed, st.seed),
         ):
             if handle.value != value:
                 handle.value = value

@@ -39,6 +39,7 @@ class Settings:
     candidates: int = 32
     corrector: int = 0
     refine: int = 0  # Adam steps on the drawn actions towards the constraints (PlanParams.refine)
+    places_from_states: bool = True  # PlanParams.places_from_states
     seed: int = 0
 
 
@@ -197,7 +198,7 @@ def plan_params(state: StudioState) -> PlanParams:
     return PlanParams(
         gamma=float(s.gamma), gammas=gammas, alpha=float(s.alpha), constraints=tuple(dict(c.spec) for c in state.constraints),
         sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), refine=int(s.refine),
-        trace=True,
+        places_from_states=bool(s.places_from_states), trace=True,
     )
 
 
@@ -207,7 +208,7 @@ def apply_params(state: StudioState, params: PlanParams) -> None:
     state.settings = Settings(
         gamma=params.gamma, per_link=params.gammas is not None, gammas=resized(list(params.gammas or ()), K, params.gamma),
         alpha=params.alpha, sampler=params.sampler, steps=params.num_steps, candidates=params.candidates,
-        corrector=params.corrector, refine=params.refine, seed=state.settings.seed,
+        corrector=params.corrector, refine=params.refine, places_from_states=params.places_from_states, seed=state.settings.seed,
     )
     state.constraints = [ConstraintEntry(dict(c)) for c in params.constraints]
     recheck_constraints(state)

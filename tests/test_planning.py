@@ -138,24 +138,24 @@ def test_refinement_makes_room_for_the_hand_and_moves_the_placed_boxes_with_it(l
         PlanParams(refine=-1)
 
 
-def test_places_from_states_set_each_box_down_where_the_chain_has_it(library):
-    task = TASKS["rearrangement_push/2"]  # places of the hook and a box on the table, then a push
+def test_places_from_states_set_the_hook_down_where_the_chain_has_it_for_its_next_pick(library):
+    task = TASKS["rearrangement_push/2"]  # the hook set aside and picked again, the cyan box set aside for good, a push
     scene = sample_scene(task, 0)
-    p = plan(scene, task.skeleton, PlanParams(candidates=6, steps=2, places_from_states=True), torch.Generator().manual_seed(0), library)
+    params = PlanParams(candidates=6, steps=2, places_from_states=False)
+    drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
+    p = plan(scene, task.skeleton, replace(params, places_from_states=True), torch.Generator().manual_seed(0), library)
     place, checked = PRIMITIVES["place"], 0
-    for k, step in enumerate(p.skeleton):
-        if step.primitive != "place":
+    assert [str(s) for s in p.skeleton][1] == "place(hook, table)" and [str(s) for s in p.skeleton][3] == "place(cyan_box, table)"
+    np.testing.assert_array_equal(p.candidate_actions[:, 3], drawn.candidate_actions[:, 3])  # never touched again: as drawn
+    for n in range(6):
+        a = p.candidate_actions[n, 1]
+        if np.abs(a[:2]).max() >= 1.0:  # the chain put it beyond the place's range: clipped
             continue
-        obj, target = step.args
-        for n in range(6):
-            a = p.candidate_actions[n, k]
-            if np.abs(a[:2]).max() >= 1.0:  # the chain put it beyond the place's range: clipped
-                continue
-            where = place.object_pose(scene, obj, target, place.scale(a))
-            predicted = E.decode(p.candidate_states[n, k + 1], scene).get(obj).pose
-            np.testing.assert_allclose(where.position[:2], predicted.position[:2], atol=2e-3)
-            checked += 1
-    assert checked >= 4
+        where = place.object_pose(scene, "hook", "table", place.scale(a))
+        predicted = E.decode(p.candidate_states[n, 2], scene).get("hook").pose
+        np.testing.assert_allclose(where.position[:2], predicted.position[:2], atol=2e-3)
+        checked += 1
+    assert checked >= 2
 
 
 def test_bad_parameters_and_skeletons(library):

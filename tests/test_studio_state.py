@@ -116,9 +116,10 @@ def test_every_constraint_kind_starts_from_a_usable_spec_and_refinement_reaches_
     state.settings.refine = 150
     params = S.plan_params(state)
     assert params.refine == 150 and params.constraints[0]["kind"] == "clear_places"
-    state.settings.refine = 0
+    state.settings.refine, state.settings.places_from_states = 0, False
+    assert not S.plan_params(state).places_from_states
     S.apply_params(state, params)
-    assert state.settings.refine == 150
+    assert state.settings.refine == 150 and state.settings.places_from_states
 
 
 def test_field_text_round_trip():

@@ -3,8 +3,12 @@
 N candidate chains are sampled at once: the composed score of the skeleton's skill models
 (joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
-constraints' gradient added with weight alpha (gsc.diffusion.guidance). Candidates are ranked
-first by how many physical checks they pass (gsc.planning.feasibility: predicted states with no
+constraints' gradient added with weight alpha (gsc.diffusion.guidance). Two steps then work on
+the drawn chains' places: `places_from_states` (on by default) sets the action of each place whose
+object a later step uses from where the chain's next state has it (those links were drawn against
+that state), and `refine` (off by default)
+moves the places' actions up the constraints (clear_places: room for the hand), the placed
+objects' states following. Candidates are ranked first by how many physical checks they pass (gsc.planning.feasibility: predicted states with no
 two solid parts inside each other, up to the first stroke when the rollout below is there to check
 the rest, box grasps that fit, places and strokes that keep clear of
 the neighbours), then by the product over links of Q(s, s') on those states; with
@@ -58,7 +62,7 @@ class PlanParams:
     candidates: int = 32
     rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
     refine: int = 0  # gradient steps on the sampled actions towards the constraints (`refine_actions`; 0: none)
-    places_from_states: bool = False  # set each place's action from where the chain's next state has its object
+    places_from_states: bool = True  # set the action of a place whose object is used again from the chain's next state
     trace: bool = False
 
     def __post_init__(self):
@@ -256,14 +260,18 @@ def plan(
 
 
 def places_from_states(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
-    """The chains with every place's action replaced by the one that sets its object down where the
-    chain's state after it has the object (its release height kept): the later links were drawn
-    against that state, so the plan then does what they expect."""
+    """The chains with the action of every place whose object a later step acts on again (picks,
+    pulls, pushes) replaced by the one that sets it down where the chain's state after the place
+    has it (its release height kept): those later links were drawn against that state, so the plan
+    then does what they expect. Places of objects nothing touches again keep their drawn action:
+    taking all places from the states lowered the first 25 hook_reach/2 trials from 16 to 8
+    successes (the hook's state after its place is drawn against a pulled box the chain puts
+    12 cm off)."""
     place = PRIMITIVES["place"]
     actions = problem.layout.actions(x0).clone()  # (N, K, A)
     states = problem.layout.states(x0).numpy().reshape(x0.shape[0], -1, E.ROWS, E.F)
     for k, step in enumerate(problem.skeleton):
-        if step.primitive != "place":
+        if step.primitive != "place" or not any(step.args[0] in later.args for later in problem.skeleton[k + 1 :]):
             continue
         obj, target = step.args
         for n in range(x0.shape[0]):
