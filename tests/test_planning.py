@@ -138,6 +138,15 @@ def test_refinement_makes_room_for_the_hand_and_moves_the_placed_boxes_with_it(l
         PlanParams(refine=-1)
 
 
+def test_refinement_leaves_a_place_that_a_later_push_relies_on(library):
+    task = TASKS["rearrangement_push/1"]  # place(yellow_box, table), pick(hook), push(yellow_box, hook, rack)
+    scene = sample_scene(task, 0)
+    params = PlanParams(candidates=4, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
+    drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
+    refined = plan(scene, task.skeleton, replace(params, refine=30), torch.Generator().manual_seed(0), library)
+    np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
+
+
 def test_places_from_states_set_the_hook_down_where_the_chain_has_it_for_its_next_pick(library):
     task = TASKS["rearrangement_push/2"]  # the hook set aside and picked again, the cyan box set aside for good, a push
     scene = sample_scene(task, 0)

@@ -25,8 +25,9 @@ from gsc.eval.report import task_dir
 from gsc.world.tasks import TASKS
 
 SPREAD = ({"kind": "spread_placements", "weight": 1.0},)
-# The main table's packing plans: no guidance, the drawn chains' places refined towards room for the hand
-# (gsc.planning.planner.refine_actions); constrained_packing/1, 30 trials: 0.13 with spread guidance (of 100) -> see README
+# The main table's packing plans: no guidance, the drawn chains' places refined towards room for the
+# hand (gsc.planning.planner.refine_actions). Spread guidance, the paper's, made no difference here
+# (the constraints study); most packing failures were hands coming down on a neighbour.
 CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "weight": 100.0},)}
 GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")

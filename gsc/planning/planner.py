@@ -187,16 +187,21 @@ def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, s
     44 % with a box over the rack's edge);
     once the chain is drawn its actions can be moved straight up the constraint. Only constraints
     that read actions move anything here (clear_places: where each place sets its object down and
-    how it turns it; the picks stay as drawn). In 10 constrained_packing/1 plans of 16 candidates,
-    none drawn had every place clear and on the rack; after 200 steps 31 % did, and every plan
-    had one."""
+    how it turns it; the picks stay as drawn, and so does a place of an object that a later pull or
+    push strokes: the stroke's length was drawn for where the chain has it). In 10
+    constrained_packing/1 plans of 16 candidates, none drawn had every place clear and on the rack;
+    after 200 steps 31 % did, and every plan had one."""
     actions = problem.layout.actions(x0).clone().requires_grad_(True)
     states = problem.layout.states(x0)
     read = states if seen is None else seen
+    skeleton = problem.skeleton
+    kept = [k for k, step in enumerate(skeleton) if step.primitive == "place"
+            and any(later.primitive in STROKES and later.args[0] == step.args[0] for later in skeleton[k + 1 :])]
     optimiser = torch.optim.Adam([actions], lr=REFINE_RATE)
     for _ in range(steps):
         optimiser.zero_grad()
         (-log_h(problem.layout.join(read, actions)).sum()).backward()
+        actions.grad[:, kept] = 0.0  # Adam's moments stay zero there: those actions do not move
         optimiser.step()
     refined = actions.detach().clamp(-1.0, 1.0)
     settled = settle_places(problem, refined.numpy(), states.numpy().reshape(x0.shape[0], -1, E.ROWS, E.F))
