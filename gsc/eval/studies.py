@@ -3,9 +3,9 @@
 Each writes `gsc eval` result files under `docs/results/` (one per task and setting) and a small
 summary; `gsc report` turns the main table into markdown and a plot.
 
-- `main`: every task x planner (GSC, Random CEM, Policy CEM); on constrained packing GSC plans
-  with the clear-places constraint, its drawn places refined towards room for the hand (the
-  paper's comparison guides with spread placements, which made no difference here: `constraints`).
+- `main`: every task x planner (GSC, Random CEM, Policy CEM); GSC's drawn places are refined
+  towards room for the hand (the clear_places constraint; the paper's packing comparison guides
+  with spread placements, which made no difference here: `constraints`).
 - `constraints`: constrained packing 1-3 with and without spread-placements guidance.
 - `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}, with how
   consistent the chains were with their actions and one failure of each kind drawn.
@@ -25,9 +25,9 @@ from gsc.eval.report import task_dir
 from gsc.world.tasks import TASKS
 
 SPREAD = ({"kind": "spread_placements", "weight": 1.0},)
-# The main table's packing plans: no guidance, the drawn chains' places refined towards room for the
-# hand (gsc.planning.planner.refine_actions). Spread guidance, the paper's, made no difference here
-# (the constraints study); most packing failures were hands coming down on a neighbour.
+# The main table's plans: no guidance, the drawn chains' places refined towards room for the hand
+# (gsc.planning.planner.refine_actions). On packing, spread guidance, the paper's, made no difference
+# (the constraints study); most failures were hands coming down on a neighbour.
 CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "weight": 100.0},)}
 GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")
@@ -35,10 +35,9 @@ LOOP_TASKS = ("hook_reach/1", "constrained_packing/2", "rearrangement_push/1")
 
 
 def main_plan(task: str, plan: dict) -> dict:
-    """GSC's settings for the main table on `task`."""
-    if task.startswith("constrained_packing") and "constraints" not in plan:
-        return {**plan, **CLEAR}
-    return plan
+    """GSC's settings for the main table on `task`: the drawn places refined (`CLEAR`) unless the
+    plan names its own constraints."""
+    return plan if "constraints" in plan else {**plan, **CLEAR}
 
 
 def run_main(base: EvalConfig, root: Path, tasks=tuple(TASKS), planners=("gsc", "random_cem", "policy_cem"), runner=None) -> dict:
