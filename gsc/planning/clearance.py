@@ -129,12 +129,10 @@ def placed_pose(scene: Scene, obj: str, target: str, action: Tensor) -> tuple[Te
     (x0, x1), (y0, y1) = place.footprint_range(scene, target)
     u, v, z, yaw = _scale("place", action).unbind(-1)
     local = torch.stack([x0 + (u + 1.0) / 2.0 * (x1 - x0), y0 + (v + 1.0) / 2.0 * (y1 - y0)], -1)
-    t, o = scene.get(target), scene.get(obj)
-    frame_yaw = t.pose.yaw if t.kind == "rack" else 0.0
-    xy = _rotate(torch.tensor(frame_yaw), local)
-    if t.kind == "rack":
-        xy = xy + torch.tensor(t.pose.position[:2], dtype=xy.dtype)
-    return xy, P.top_z(t) + z + O.bottom_offset(o.kind, o.size), yaw + frame_yaw
+    frame = place.target_frame(scene, target)
+    xy = _rotate(torch.tensor(frame.yaw), local) + torch.tensor(frame.position[:2], dtype=local.dtype)
+    o = scene.get(obj)
+    return xy, P.top_z(scene.get(target)) + z + O.bottom_offset(o.kind, o.size), yaw + frame.yaw
 
 
 def tool_in_object(scene: Scene, obj: str, pick_action: Tensor | None, n: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -167,12 +165,14 @@ def place_clearance(scene: Scene, skeleton, actions: Tensor, states: Tensor) -> 
     physical = low + (states + 1.0) / 2.0 * (high - low)
     rest = {o.name: _Rest(bottom=P.bottom_z(o)) for o in scene.objects}
     pick_of: dict[str, int] = {}
+    placed: dict[int, tuple[Tensor, Tensor, Tensor]] = {}  # place step -> where its action puts its object
     out = []
     for k, step in enumerate(skeleton):
         if step.primitive == "pick":
             pick_of[step.args[0]] = k
         elif step.primitive == "place":
-            out.append(_one_place(scene, skeleton, actions, physical, rest, pick_of, k, order, n))
+            placed[k] = placed_pose(scene, *step.args, actions[:, k])
+            out.append(_one_place(scene, skeleton, actions, physical, rest, pick_of, placed, k, order, n))
             obj, target = step.args
             rest[obj] = _Rest(placed_by=k, bottom=P.top_z(scene.get(target)))
         for i in PRIMITIVES[step.primitive].moves:
@@ -184,11 +184,10 @@ def place_clearance(scene: Scene, skeleton, actions: Tensor, states: Tensor) -> 
     return torch.stack(room, -1), torch.stack(inside, -1)
 
 
-def _pose_at(scene, skeleton, actions, physical, rest: _Rest, o: SceneObject, k: int, order) -> tuple[Tensor, Tensor]:
-    n = actions.shape[0]
+def _pose_at(physical, placed, rest: _Rest, o: SceneObject, k: int, order) -> tuple[Tensor, Tensor]:
+    n = physical.shape[0]
     if rest.placed_by is not None:
-        obj, target = skeleton[rest.placed_by].args
-        xy, _, yaw = placed_pose(scene, obj, target, actions[:, rest.placed_by])
+        xy, _, yaw = placed[rest.placed_by]
         return xy, yaw
     if rest.moved:
         row = physical[:, k, 1 + order.index(o.name)]
@@ -197,10 +196,10 @@ def _pose_at(scene, skeleton, actions, physical, rest: _Rest, o: SceneObject, k:
     return torch.tensor(o.pose.position[:2], dtype=torch.float32).expand(n, 2), torch.tensor(o.pose.yaw).expand(n)
 
 
-def _one_place(scene, skeleton, actions, physical, rest, pick_of, k, order, n) -> tuple[Tensor, Tensor]:
+def _one_place(scene, skeleton, actions, physical, rest, pick_of, placed, k, order, n) -> tuple[Tensor, Tensor]:
     obj, target = skeleton[k].args
     o, t = scene.get(obj), scene.get(target)
-    xy, z, yaw = placed_pose(scene, obj, target, actions[:, k])
+    xy, z, yaw = placed[k]
     g_xy, g_z, g_yaw = tool_in_object(scene, obj, actions[:, pick_of[obj]] if obj in pick_of else None, n)
     tool_xy, tool_yaw, tool_z = xy + _rotate(yaw, g_xy), yaw + g_yaw, (z + g_z).detach()
     body = [(p, xy, yaw) for p in local_parts(o)]
@@ -210,13 +209,13 @@ def _one_place(scene, skeleton, actions, physical, rest, pick_of, k, order, n) -
     if t.kind == "rack":
         rack = Rects([(part, torch.tensor(t.pose.position[:2], dtype=xy.dtype).expand(n, 2), torch.tensor(t.pose.yaw).expand(n))
                       for part in local_parts(t)])
-        inside = -rack.signed_distance(Rects(body).points.reshape(n, -1, 2)).max(1).values[:, 0]
+        inside = -rack.signed_distance(descending.points[:, : len(body)].reshape(n, -1, 2)).max(1).values[:, 0]
     posed, tops = [], []
     for other in scene.objects:
         if other.name in (obj, target):
             continue
         r = rest[other.name]
-        o_xy, o_yaw = _pose_at(scene, skeleton, actions, physical, r, other, k, order)
+        o_xy, o_yaw = _pose_at(physical, placed, r, other, k, order)
         for part in local_parts(other):
             posed.append((part, o_xy, o_yaw))
             tops.append(r.bottom + O.bottom_offset(other.kind, other.size) + O.top_offset(other.kind, other.size))

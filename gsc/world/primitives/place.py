@@ -57,6 +57,11 @@ class Place(Primitive):
             return RACK_X, RACK_Y
         return O.PLACE_X, O.PLACE_Y
 
+    def target_frame(self, scene: Scene, target: str) -> Pose:
+        """The frame the footprint's x and y are in: a rack's own (level, at its top's height 0), the world for the table."""
+        t = scene.get(target)
+        return Pose.from_xyz_yaw(*t.pose.position[:2], 0.0, t.pose.yaw) if t.kind == "rack" else Pose()
+
     def object_pose(self, scene: Scene, obj: str, target: str, physical: np.ndarray) -> Pose:
         """Where the placed object's origin goes."""
         (x0, x1), (y0, y1) = self.footprint_range(scene, target)
@@ -65,7 +70,7 @@ class Place(Primitive):
         y = y0 + (v + 1.0) / 2.0 * (y1 - y0)
         o, t = scene.get(obj), scene.get(target)
         top = P.top_z(t)
-        frame = Pose.from_xyz_yaw(*t.pose.position[:2], 0.0, t.pose.yaw) if t.kind == "rack" else Pose()
+        frame = self.target_frame(scene, target)
         xy = frame.transform((x, y, 0.0))
         height = top + z + O.bottom_offset(o.kind, o.size)
         return Pose.make((xy[0], xy[1], height), from_yaw(frame.yaw + yaw))
@@ -127,8 +132,7 @@ class Place(Primitive):
     def params_for(self, scene: Scene, obj: str, target: str, pose: Pose, z: float) -> np.ndarray:
         """The parameters that set `obj` down at `pose` (its xy and yaw; released `z` above the
         target): the inverse of `object_pose`, a box's yaw taken modulo its half turn into range."""
-        t = scene.get(target)
-        frame = Pose.from_xyz_yaw(*t.pose.position[:2], 0.0, t.pose.yaw) if t.kind == "rack" else Pose()
+        frame = self.target_frame(scene, target)
         x, y, _ = frame.inverse().transform(pose.position)
         turn = 2.0 * math.pi / O.symmetry(scene.get(obj).kind)
         yaw = (pose.yaw - frame.yaw + turn / 2.0) % turn - turn / 2.0
