@@ -5,12 +5,16 @@
 one contract `run(fn, items, window=None)`: results come back as they finish, tagged with their
 item, so callers can write them out in any order and stay deterministic by keying everything on
 the item. A worker process that dies mid-task has its task run again; every item is yielded
-exactly once.
+exactly once. Local workers exit on their own when the process that started them dies (killed,
+say), rather than running on unowned.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -63,7 +67,9 @@ class _Pool:
         self.pending: dict[Future, tuple[Any, int]] = {}  # future -> (item, times lost so far), in submission order
 
     def _executor(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))  # no inherited PyBullet clients or torch threads
+        # spawn: no inherited PyBullet clients or torch threads
+        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_exit_with_parent,
+                                   initargs=(os.getpid(),))
 
     def submit(self, fn: Callable[[Any], Any], item: Any, lost: int = 0) -> None:
         self.pending[self.executor.submit(fn, item)] = (item, lost)
@@ -96,6 +102,22 @@ class _Pool:
 
     def close(self) -> None:
         self.executor.shutdown(wait=True, cancel_futures=True)
+
+
+PARENT_POLL_S = 1.0
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a worker: a daemon thread that ends this process once `parent` is gone (its children are
+    then handed to another process, so the parent id changes). A killed parent cannot tell its
+    workers to stop, and an executor's own check runs only between tasks."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def make_runner(workers: int = 1, ray: str | None = None):

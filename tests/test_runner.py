@@ -113,6 +113,20 @@ def _slow(job):
     return i
 
 
+def _pid_then_wait(job):
+    """Writes this worker's process id, then outlives any test."""
+    directory, i = job
+    Path(directory, f"pid_{i}").write_text(str(os.getpid()))
+    time.sleep(600)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
 def _fail_on_three(job):
     directory, i = job
     with open(Path(directory, f"attempts_{i}"), "a") as f:
@@ -248,6 +262,28 @@ def test_an_error_in_the_work_is_raised_not_retried(runner, tmp_path):
         for _ in runner.run(_fail_on_three, [(str(tmp_path), i) for i in range(6)]):
             pass
     assert (tmp_path / "attempts_3").read_text() == "x"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads process states from /proc")
+def test_local_workers_exit_when_their_parent_is_killed(tmp_path):
+    script = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); from test_runner import _pid_then_wait; "
+              f"from gsc.runner import LocalRunner; list(LocalRunner(2).run(_pid_then_wait, [({str(tmp_path)!r}, i) for i in range(2)]))")
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(tmp_path.glob("pid_*"))) < 2:
+            assert parent.poll() is None and time.monotonic() < deadline, "the workers never started"
+            time.sleep(0.2)
+        workers = [int(p.read_text()) for p in tmp_path.glob("pid_*")]
+        assert all(map(_alive, workers))
+        parent.kill()  # SIGKILL: no chance to shut its pool down
+        parent.wait()
+        deadline = time.monotonic() + 30
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(map(_alive, workers)), "a worker outlived its parent"
+    finally:
+        parent.kill()
 
 
 def test_one_local_worker_runs_in_this_process():
