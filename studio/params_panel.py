@@ -49,6 +49,8 @@ class ParamsPanel:
         self.sampler = gui.add_dropdown("Sampler", tuple(sorted(SAMPLERS)), initial_value=st.sampler)
         self.steps = gui.add_number("Steps", st.steps, min=1, max=1024, step=1)
         self.candidates = gui.add_number("Candidates", st.candidates, min=1, max=256, step=1)
+        self.rounds = gui.add_number("Rounds", st.rounds, min=1, max=100, step=1,
+                                     hint="Draw up to this many batches of candidates, until one passes every physical check")
         self.corrector = gui.add_number("Langevin steps", st.corrector, min=0, max=16, step=1)
         self.refine = gui.add_number("Refine steps", st.refine, min=0, max=10000, step=10,
                                      hint="Gradient steps on the drawn actions towards the constraints (clear_places)")
@@ -63,6 +65,7 @@ class ParamsPanel:
         self.sampler.on_update(on(lambda e: studio.set_sampler(self.sampler.value)))
         self.steps.on_update(on(lambda e: studio.update_settings(steps=number(self.steps, int))))
         self.candidates.on_update(on(lambda e: studio.update_settings(candidates=number(self.candidates, int))))
+        self.rounds.on_update(on(lambda e: studio.update_settings(rounds=number(self.rounds, int))))
         self.corrector.on_update(on(lambda e: studio.update_settings(corrector=number(self.corrector, int))))
         self.refine.on_update(on(lambda e: studio.update_settings(refine=number(self.refine, int))))
         self.from_states.on_update(on(lambda e: studio.update_settings(places_from_states=bool(self.from_states.value))))
@@ -72,7 +75,7 @@ class ParamsPanel:
         st = self.studio.state.settings
         for handle, value in (
             (self.gamma, st.gamma), (self.per_link, st.per_link), (self.alpha, st.alpha), (self.sampler, st.sampler),
-            (self.steps, st.steps), (self.candidates, st.candidates), (self.corrector, st.corrector), (self.refine, st.refine),
+            (self.steps, st.steps), (self.candidates, st.candidates), (self.rounds, st.rounds), (self.corrector, st.corrector), (self.refine, st.refine),
             (self.from_states, st.places_from_states), (self.seed, st.seed),
         ):
             if handle.value != value:

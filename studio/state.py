@@ -37,6 +37,7 @@ class Settings:
     sampler: str = "fast"
     steps: int = DEFAULT_STEPS["fast"]
     candidates: int = 32
+    rounds: int = 1  # batches of candidates drawn at most, until one passes every check (PlanParams.rounds)
     corrector: int = 0
     refine: int = 0  # Adam steps on the drawn actions towards the constraints (PlanParams.refine)
     places_from_states: bool = True  # PlanParams.places_from_states
@@ -197,7 +198,8 @@ def plan_params(state: StudioState) -> PlanParams:
     gammas = tuple(s.gammas[: len(state.skeleton)]) if s.per_link else None
     return PlanParams(
         gamma=float(s.gamma), gammas=gammas, alpha=float(s.alpha), constraints=tuple(dict(c.spec) for c in state.constraints),
-        sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), refine=int(s.refine),
+        sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), rounds=int(s.rounds),
+        refine=int(s.refine),
         places_from_states=bool(s.places_from_states), trace=True,
     )
 
@@ -208,7 +210,7 @@ def apply_params(state: StudioState, params: PlanParams) -> None:
     state.settings = Settings(
         gamma=params.gamma, per_link=params.gammas is not None, gammas=resized(list(params.gammas or ()), K, params.gamma),
         alpha=params.alpha, sampler=params.sampler, steps=params.num_steps, candidates=params.candidates,
-        corrector=params.corrector, refine=params.refine, places_from_states=params.places_from_states, seed=state.settings.seed,
+        rounds=params.rounds, corrector=params.corrector, refine=params.refine, places_from_states=params.places_from_states, seed=state.settings.seed,
     )
     state.constraints = [ConstraintEntry(dict(c)) for c in params.constraints]
     recheck_constraints(state)

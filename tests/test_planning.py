@@ -11,7 +11,7 @@ from gsc.diffusion.known import Known
 from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
-from gsc.planning.feasibility import (HAND_CLEARANCE, clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, place_room,
+from gsc.planning.feasibility import (HAND_CLEARANCE, clear_picks, clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, place_room,
                                       reachable_places)
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
@@ -89,6 +89,7 @@ def test_plan_shapes_determinism_and_known_dims(library):
         moved = more[0] if more else p.candidate_states
         acts = p.candidate_actions
         checks = grasps_fit(steps, scene, acts) + clear_places(steps, scene, acts, moved) + clear_strokes(steps, scene, acts, moved)
+        checks = checks + clear_picks(steps, scene, acts, moved)
         checks = checks + reachable_places(steps, scene, acts, moved) + (effects_hold(steps, scene, more[0]) if more else 0.0)
         return checks + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
 
@@ -97,6 +98,7 @@ def test_plan_shapes_determinism_and_known_dims(library):
 
     q = np.prod(a.candidate_scores, axis=1) * np.prod(rollout_q.numpy(), axis=1)  # Q on the chain times Q along the rollout
     assert ranked(a.ranking, checks_passed(a, rollout_s.numpy().reshape(a.candidate_states.shape)), q)
+    assert np.allclose(sum(a.checks.values()), checks_passed(a, rollout_s.numpy().reshape(a.candidate_states.shape)))
     c = plan(scene, task.skeleton, replace(params, rollout_check=False), torch.Generator().manual_seed(1), library)
     assert ranked(c.ranking, checks_passed(c), np.prod(c.candidate_scores, axis=1))  # ... or Q on the chain alone
     assert a.predicted_scene(K).names == scene.names
@@ -204,8 +206,49 @@ def test_chain_hands_known_values_clean_to_models_that_take_them():
 
 
 def test_the_chains_own_states_are_checked_up_to_the_first_stroke():
-    from gsc.planning.planner import _nodes_before_stroke
+    from gsc.planning.feasibility import nodes_before_stroke
 
-    assert _nodes_before_stroke(parse(TASKS["hook_reach/2"].skeleton)) == 2  # s0 and the state the pull starts from
-    assert _nodes_before_stroke(parse(TASKS["rearrangement_push/1"].skeleton)) == 4
-    assert _nodes_before_stroke(parse(TASKS["constrained_packing/2"].skeleton)) == 7  # no stroke: every node
+    assert nodes_before_stroke(parse(TASKS["hook_reach/2"].skeleton)) == 2  # s0 and the state the pull starts from
+    assert nodes_before_stroke(parse(TASKS["rearrangement_push/1"].skeleton)) == 4
+    assert nodes_before_stroke(parse(TASKS["constrained_packing/2"].skeleton)) == 7  # no stroke: every node
+
+
+def test_more_rounds_are_drawn_only_while_no_candidate_passes_every_check(library):
+    from gsc.planning.feasibility import all_passed
+
+    task = TASKS["rearrangement_push/1"]
+    scene = sample_scene(task, 0)
+    params = PlanParams(candidates=4, steps=3, rounds=3, trace=True)
+    p = plan(scene, task.skeleton, params, torch.Generator().manual_seed(2), library)
+    n = len(p.ranking)
+    assert n in (4, 8, 12) and p.timings["rounds"] == n // 4
+    assert p.candidate_actions.shape[0] == p.candidate_scores.shape[0] == n and p.trace.shape[:2] == (3, n)
+    assert all(v.shape == (n,) for v in p.checks.values())
+    passed = all_passed(p.checks)
+    for r in range(n // 4 - 1):
+        assert not passed[4 * r : 4 * r + 4].any()  # a round came after it: nothing in it passed everything
+    assert n == 12 or passed[-4:].any()  # it stopped early only on a round that had one
+    first = plan(scene, task.skeleton, replace(params, rounds=1), torch.Generator().manual_seed(2), library)
+    assert np.array_equal(first.candidate_actions, p.candidate_actions[:4])  # the first round is the one-round plan
+    with pytest.raises(PlanningError, match="rounds"):
+        PlanParams(rounds=0)
+
+
+def test_hook_grasps_are_put_on_the_handle_and_box_grasps_left_as_drawn(library):
+    from gsc.world import objects as O
+
+    task = TASKS["rearrangement_push/2"]  # picks: the hook twice, the cyan box once
+    scene = sample_scene(task, 0)
+    params = PlanParams(candidates=6, steps=2, grasps_on_handle=False)
+    drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
+    p = plan(scene, task.skeleton, replace(params, grasps_on_handle=True), torch.Generator().manual_seed(0), library)
+    pick = PRIMITIVES["pick"]
+    hook_picks = [k for k, s in enumerate(p.skeleton) if s.primitive == "pick" and s.args[0] == "hook"]
+    assert hook_picks == [0, 4]
+    np.testing.assert_array_equal(p.candidate_actions[:, 2], drawn.candidate_actions[:, 2])  # the cyan box's
+    for n in range(6):
+        for k in hook_picks:
+            before, after = pick.scale(drawn.candidate_actions[n, k]), pick.scale(p.candidate_actions[n, k])
+            if abs(np.cos(before[3])) >= 0.5 and np.abs(p.candidate_actions[n, k]).max() < 1.0:
+                assert abs(after[1] - O.HOOK_HANDLE_Y) < 1e-5
+            np.testing.assert_allclose(after[2:], before[2:], atol=1e-6)

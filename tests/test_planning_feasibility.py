@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from gsc.eval.evaluate import trial_seed
 from gsc.planning.feasibility import (clear_places, clear_strokes, effects_hold, grasps_fit, penetration, physically_possible,
                                       reachable_places)
-from gsc.planning.planner import rank
+from gsc.planning.feasibility import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
 from gsc.world import predicates as P
@@ -74,11 +74,13 @@ def test_sampled_task_scenes_are_possible_and_impossible_chains_rank_last():
     good = _two_boxes((0.5, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08), (0.7, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08))
     bad = _two_boxes((0.5, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08), (0.51, 0.0, 0.04, 0.0, 0.05, 0.05, 0.08))
     states = np.concatenate([bad, good])  # the impossible chain has the higher Q
-    assert list(rank(np.array([[0.99], [0.5]]), states)) == [1, 0]
+    assert list(rank(np.array([[0.99], [0.5]]), {"possible": physically_possible(states)})) == [1, 0]
     both_bad = np.concatenate([bad, bad, good])  # among chains failing the same check, Q decides
-    assert list(rank(np.array([[0.2], [0.9], [0.1]]), both_bad)) == [2, 1, 0]
+    assert list(rank(np.array([[0.2], [0.9], [0.1]]), {"possible": physically_possible(both_bad)})) == [2, 1, 0]
     rolled = np.concatenate([good, bad, good])  # a rollout that fails counts against the chain
-    assert list(rank(np.array([[0.9], [0.8], [0.5]]), both_bad[[2, 2, 2]], np.ones((3, 1)), rolled)) == [0, 2, 1]
+    checks = {"possible": physically_possible(both_bad[[2, 2, 2]]), "rollout_possible": physically_possible(rolled)}
+    assert list(rank(np.array([[0.9], [0.8], [0.5]]), checks, np.ones((3, 1)))) == [0, 2, 1]
+    assert list(rank(np.array([[0.9], [0.8], [0.5]]), checks, np.array([[0.1], [1.0], [1.0]]))) == [2, 0, 1]  # Q along the rollout multiplies in
 
 
 @settings(max_examples=80, deadline=None)
@@ -103,7 +105,8 @@ def test_a_chain_whose_box_grasp_is_too_wide_ranks_last():
     assert list(grasps_fit(skeleton, scene, actions)) == [False, True]
     s = E.normalize(E.encode(scene))
     states = np.stack([np.stack([s, s, s])] * 2)
-    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), states, checks=grasps_fit(skeleton, scene, actions))) == [1, 0]
+    checks = {"possible": physically_possible(states), "grasps_fit": grasps_fit(skeleton, scene, actions)}
+    assert list(rank(np.array([[0.99, 0.99], [0.5, 0.5]]), checks)) == [1, 0]
 
 
 def test_a_place_onto_an_empty_rack_is_clear_and_one_onto_a_standing_box_is_not():
@@ -158,3 +161,25 @@ def test_a_place_counts_as_reachable_only_inside_the_workspace_when_a_later_pick
     states = np.zeros((2, len(skeleton) + 1, E.ROWS, E.F))  # only pulls and pushes read them
     assert list(reachable_places(skeleton, scene, actions, states)) == [1.0, 0.0]
     assert list(reachable_places(skeleton[:2], scene, actions[:, :2], states[:, :3])) == [1.0, 1.0]  # nothing picks it again
+
+
+def test_a_pick_beside_a_standing_box_is_not_clear_and_one_in_the_open_is():
+    from gsc.planning.feasibility import PICK_CLEARANCE, clear_picks, pick_room
+    from gsc.world.poses import Pose
+
+    pick = PRIMITIVES["pick"]
+    skeleton = parse(("pick(red_box)",))
+    scene = sample_scene(TASKS["constrained_packing/2"], 0)
+    red, yellow = scene.get("red_box"), scene.get("yellow_box")
+    grasp = pick.unscale((0.0, 0.0, 0.0, 0.0))  # fingers across the red box's y side
+    states = np.zeros((1, 2, E.ROWS, E.F))  # picks read only the scene and the actions
+    beside = red.pose.transform((0.0, red.size[1] / 2 + yellow.size[1] / 2 + 0.01, 0.0))  # 1 cm off the side the fingers come down by
+    crowded = scene.with_pose("yellow_box", Pose.make((beside[0], beside[1], yellow.pose.position[2]), red.pose.orientation))
+    room = pick_room(skeleton, crowded, np.array([[grasp]]), states)
+    assert room.shape == (1, 1) and room[0, 0] < PICK_CLEARANCE and clear_picks(skeleton, crowded, np.array([[grasp]]), states)[0] == 0.0
+    out = red.pose.transform((0.0, red.size[1] / 2 + yellow.size[1] / 2 + 0.08, 0.0))  # 8 cm off: past the open fingers
+    apart = scene.with_pose("yellow_box", Pose.make((out[0], out[1], yellow.pose.position[2]), red.pose.orientation))
+    assert pick_room(skeleton, apart, np.array([[grasp]]), states)[0, 0] > PICK_CLEARANCE
+    assert clear_picks(skeleton, apart, np.array([[grasp]]), states)[0] == 1.0
+    no_pick = parse(("place(red_box, rack)",))
+    assert clear_picks(no_pick, scene, np.array([[grasp]]), states)[0] == 1.0  # nothing to check

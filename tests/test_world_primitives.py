@@ -175,3 +175,31 @@ def test_params_for_inverts_where_a_place_puts_its_object(case, params):
     np.testing.assert_allclose(again.position, pose.position, atol=1e-6)
     turn = 2 * math.pi / (1 if obj == "hook" else 2)  # a box turned by half a turn is the same box
     assert abs(math.remainder(again.yaw - pose.yaw, turn)) < 1e-6
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-0.2, 0.2), st.floats(-0.1, 0.1), st.floats(-0.05, 0.05), st.floats(-math.pi / 4, 3 * math.pi / 4))
+def test_on_handle_slides_a_hook_grasp_along_the_fingers_onto_the_handle(x, y, z, yaw):
+    from gsc.world import objects as O
+
+    moved = PICK.on_handle(np.array([x, y, z, yaw]))
+    assert moved[2] == z and moved[3] == yaw  # height and turn as drawn
+    if abs(math.cos(yaw)) < 0.5:  # the fingers close nearly along the handle: nothing to centre
+        np.testing.assert_array_equal(moved, [x, y, z, yaw])
+        return
+    assert abs(moved[1] - O.HOOK_HANDLE_Y) < 1e-12
+    shift = moved[:2] - (x, y)
+    assert abs(shift[0] * math.cos(yaw) + shift[1] * math.sin(yaw)) < 1e-9  # along the fingers' line, not along the tool's x
+
+
+def test_a_hook_grasped_on_the_handle_sits_in_the_hand_where_the_grasp_put_it(world):
+    from gsc.world import objects as O
+
+    scene = Scene((at("hook", 0.45, -0.1, 0.4), at("red_box", 0.55, 0.25)))
+    for x, dy in ((-0.08, 0.012), (0.0, -0.02)):
+        drawn = np.array([x, O.HOOK_HANDLE_Y + dy, 0.0, 0.1])
+        grasp = PICK.on_handle(drawn)
+        out = PICK.execute(world, scene, ("hook",), PICK.unscale(grasp))
+        assert out.success, out.reason
+        planned = PICK.grasp_pose(scene, "hook", grasp).inverse() * scene.get("hook").pose
+        np.testing.assert_allclose(out.scene.grasp.offset.position, planned.position, atol=3e-3)

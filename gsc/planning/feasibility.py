@@ -55,6 +55,7 @@ from gsc.world.scene import Scene, SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
 HAND_CLEARANCE = 0.02  # m, between the hand letting go and anything that reaches up to it
+PICK_CLEARANCE = 0.005  # m, between the hand coming down to a grasp and anything but what it picks
 STROKE_CLEARANCE = 0.005  # m, between a stroke (the hook, the hand, the object it moves) and the others
 # The hook's bars in its own frame, (centre x, centre y, half extent along x, along y), from the
 # predicates' solid parts of a hook at the origin.
@@ -171,6 +172,30 @@ def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) 
     return room
 
 
+def pick_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N, picks) the least distance (m) from the hand coming down to each of the chain's grasps (its
+    body and its open fingers, `hand_levels`) to anything else that reaches up to them, the picked
+    object and what rests on it aside (+inf: nothing does); arguments as for `place_room`."""
+    picks = [k for k, step in enumerate(skeleton) if step.primitive == "pick"]
+    room = np.full((actions.shape[0], len(picks)), np.inf)
+    pick = PRIMITIVES["pick"]
+    for n in range(actions.shape[0]):
+        for k, step, before, _, _ in walk(skeleton, scene, actions[n], states[n]):
+            if step.primitive == "pick":
+                obj = step.args[0]
+                grasp = pick.grasp_pose(before, obj, pick.scale(actions[n, k]))
+                others = [o for o in before.objects if o.name != obj and not P.on(before, o.name, obj)]
+                room[n, picks.index(k)] = P.nearest(hand_levels(grasp), others)
+    return room
+
+
+def clear_picks(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's picks whose hand, coming down, keeps `PICK_CLEARANCE` from
+    everything but what it picks (1 for a chain without picks); arguments as for `place_room`."""
+    room = pick_room(skeleton, scene, actions, states)
+    return (room >= PICK_CLEARANCE).mean(1) if room.shape[1] else np.ones(actions.shape[0])
+
+
 def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's places whose hand, letting go, keeps `HAND_CLEARANCE` from
     everything that reaches up to it (1 for a chain without places); arguments as for `place_room`."""
@@ -209,6 +234,48 @@ def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarra
                 end = after.get(step.args[0]).pose.position
                 clear[n] += prim.clearance(before, step.args, prim.scale(actions[n, k]), held, end) >= STROKE_CLEARANCE
     return clear / strokes
+
+
+def nodes_before_stroke(skeleton) -> int:
+    """How many leading nodes of the chain come before its first pull or push (all K + 1 without
+    one). The chain's states after a stroke are too far from what the actions do (12 cm after
+    hook_reach/2's pull) to be checked for interpenetration; where the rollout is there, it is
+    checked instead (hook_reach/2 0.43 -> 0.52 over 100 trials)."""
+    return next((k for k, step in enumerate(skeleton) if step.primitive in STROKES), len(skeleton)) + 1
+
+
+def candidate_checks(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray,
+                     rollout_states: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Every physical check of the candidate chains by name, each (N,) in [0, 1] (a fraction where a
+    chain has several places, picks or strokes): actions (N, K, A) normalised, the chain's states
+    (N, K + 1, rows, F) and, where given, the rollout of the actions through the dynamics models,
+    which then also says where strokes leave things."""
+    moved = states if rollout_states is None else rollout_states
+    checks = {"possible": physically_possible(states if rollout_states is None else states[:, : nodes_before_stroke(skeleton)])}
+    if rollout_states is not None:
+        checks["rollout_possible"] = physically_possible(rollout_states)
+    checks["grasps_fit"] = grasps_fit(skeleton, scene, actions)
+    for name, check in (("clear_picks", clear_picks), ("clear_places", clear_places), ("clear_strokes", clear_strokes),
+                        ("reachable_places", reachable_places)):
+        checks[name] = check(skeleton, scene, actions, moved)
+    if rollout_states is not None:
+        checks["effects_hold"] = effects_hold(skeleton, scene, rollout_states)
+    return {name: np.asarray(v, dtype=float) for name, v in checks.items()}
+
+
+def all_passed(checks: dict[str, np.ndarray]) -> np.ndarray:
+    """(N,) True for the candidates that pass every check in full."""
+    return np.all([v >= 1.0 for v in checks.values()], axis=0)
+
+
+def rank(scores: np.ndarray, checks: dict[str, np.ndarray], rollout_scores: np.ndarray | None = None) -> np.ndarray:
+    """Candidates best first: first by how many of the physical checks they pass (`candidate_checks`,
+    fractions allowed), then by the product of their Q scores (N, K) (times Q along the rollout where
+    given). Among candidates that fail the same checks Q still decides; ties keep sampling order."""
+    q = np.prod(scores, axis=1)
+    if rollout_scores is not None:
+        q = q * np.prod(rollout_scores, axis=1)
+    return np.lexsort((-q, -sum(checks.values())))
 
 
 def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:

@@ -3,21 +3,25 @@
 N candidate chains are sampled at once: the composed score of the skeleton's skill models
 (joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
-constraints' gradient added with weight alpha (gsc.diffusion.guidance). Two steps then work on
-the drawn chains' places: `places_from_states` (on by default) sets the action of each place whose
-object a later step uses from where the chain's next state has it (those links were drawn against
-that state), and `refine` (off by default)
-moves the places' actions up the constraints (clear_places: room for the hand), the placed
-objects' states following. Candidates are ranked first by how many physical checks they pass (gsc.planning.feasibility: predicted states with no
-two solid parts inside each other, up to the first stroke when the rollout below is there to check
-the rest, box grasps that fit, places and strokes that keep clear of
-the neighbours), then by the product over links of Q(s, s') on those states; with
+constraints' gradient added with weight alpha (gsc.diffusion.guidance). Three steps then work on
+the drawn actions: `grasps_on_handle` (on by default) moves hook grasps onto the handle's axis,
+`places_from_states` (on by default) sets the action of each place whose object a later step uses
+from where the chain's next state has it (those links were drawn against that state), and
+`refine` (off by default) moves the places' actions up the constraints (clear_places: room for
+the hand), the placed objects' states following.
+
+Candidates are ranked first by how many physical checks they pass (gsc.planning.feasibility:
+predicted states with no two solid parts inside each other, up to the first stroke when the
+rollout below is there to check the rest, box grasps that fit, picks, places and strokes that
+keep clear of the neighbours), then by the product over links of Q(s, s') on those states; with
 `rollout_check` (the default) the candidates' actions are also rolled out through the learned
 dynamics models (gsc.planning.rollout): the rollout's feasibility counts as one more check, so
 does the fraction of the strokes whose effect it shows (a pushed box under the rack), it says
 where strokes leave things for the clearance checks, and Q along it multiplies in. That catches
-chains whose predicted states the actions would not produce (`rank`). The Plan keeps all of
-them and, when asked, the trace: the denoised estimate of every node at every sampler step.
+chains whose predicted states the actions would not produce (`rank`). With `rounds` above one,
+another batch of candidates is drawn while none drawn so far passes every check. The Plan keeps
+all of them, each one's checks, and, when asked, the trace: the denoised estimate of every node
+at every sampler step.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
-from gsc.planning.feasibility import clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, reachable_places, walk
+from gsc.planning.feasibility import all_passed, candidate_checks, rank, walk
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
@@ -60,9 +64,11 @@ class PlanParams:
     steps: int | None = None  # default: 10 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
     candidates: int = 32
+    rounds: int = 1  # draw up to this many batches of `candidates`, stopping at one with a chain that passes every check
     rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
     refine: int = 0  # gradient steps on the sampled actions towards the constraints (`refine_actions`; 0: none)
     places_from_states: bool = True  # set the action of a place whose object is used again from the chain's next state
+    grasps_on_handle: bool = True  # move every hook grasp onto the handle's axis (`Pick.on_handle`)
     trace: bool = False
 
     def __post_init__(self):
@@ -70,6 +76,8 @@ class PlanParams:
             raise PlanningError(f"sampler must be one of {sorted(SAMPLERS)}, got {self.sampler!r}")
         if self.candidates < 1:
             raise PlanningError(f"candidates must be at least 1, got {self.candidates}")
+        if not (isinstance(self.rounds, int) and 1 <= self.rounds <= 100):
+            raise PlanningError(f"rounds must be a whole number in [1, 100], got {self.rounds!r}")
         if self.steps is not None and not 1 <= self.steps <= 1024:
             raise PlanningError(f"steps must lie in [1, 1024], got {self.steps}")
         if not (isinstance(self.refine, int) and 0 <= self.refine <= 10000):
@@ -124,6 +132,7 @@ class Plan:
     trace: np.ndarray | None = None  # (steps, N, D) denoised chain at every step, when asked
     seconds: float = 0.0
     timings: dict = field(default_factory=dict)
+    checks: dict[str, np.ndarray] | None = None  # name -> (N,) fraction of each physical check passed, per candidate
 
     @property
     def score(self) -> float:
@@ -221,17 +230,43 @@ def plan(
     library = library or SkillLibrary.load()
     generator = generator or torch.Generator().manual_seed(0)
     problem = build(scene, skeleton, params.link_gammas(len(tuple(skeleton))))
-    frames: list[np.ndarray] = []
+    frames: list[list[np.ndarray]] = []  # per round, per sampler step
 
     def record(info: dict) -> None:
         if params.trace:
-            frames.append(problem.known.project(info["denoised"]).detach().numpy().astype(np.float32))
+            frames[-1].append(problem.known.project(info["denoised"]).detach().numpy().astype(np.float32))
         if callback is not None:
             callback(info)
 
+    timings = {"sampling_s": 0.0}
+    batches = []
+    for _ in range(params.rounds):
+        frames.append([])
+        batches.append(_assess(problem, _draw(problem, params, generator, library, record, timings), library, params.rollout_check))
+        if all_passed(batches[-1]["checks"]).any():
+            break
+    timings["rounds"] = len(batches)
+    actions, states, scores = (np.concatenate([b[k] for b in batches]) for k in ("actions", "states", "scores"))
+    checks = {name: np.concatenate([b["checks"][name] for b in batches]) for name in batches[0]["checks"]}
+    r_scores = np.concatenate([b["rollout_scores"] for b in batches]) if params.rollout_check else None
+    ranking = rank(scores, checks, r_scores)
+    best = ranking[0]
+    return Plan(
+        scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
+        np.concatenate([np.stack(f) for f in frames], axis=1) if params.trace else None, time.perf_counter() - start_time,
+        timings, checks,
+    )
+
+
+def _draw(problem: ChainProblem, params: PlanParams, generator: torch.Generator, library: SkillLibrary, record,
+          timings: dict) -> torch.Tensor:
+    """One batch of `params.candidates` chains: sampled, then their places set from the states and
+    refined where asked; the time each part took is added to `timings`."""
     t0 = time.perf_counter()
     x0 = sample_chain(problem, params, generator, library, record)
-    timings = {"sampling_s": time.perf_counter() - t0}
+    timings["sampling_s"] += time.perf_counter() - t0
+    if params.grasps_on_handle:
+        x0 = grasps_on_handle(problem, x0)
     if params.places_from_states:
         x0 = places_from_states(problem, x0)
     if params.refine and params.constraints:
@@ -239,29 +274,39 @@ def plan(
         seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
         log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
         x0 = refine_actions(problem, x0, log_h, params.refine, seen)
-        timings["refine_s"] = time.perf_counter() - t0
-    scores = score_candidates(problem, x0, library)  # (N, K)
-    N, K = params.candidates, problem.num_links
+        timings["refine_s"] = timings.get("refine_s", 0.0) + time.perf_counter() - t0
+    return x0
+
+
+def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool) -> dict:
+    """What ranking reads of a batch of chains (N, D): their actions, states and Q scores, the rollout's
+    Q scores (when asked) and every physical check (`candidate_checks`)."""
+    N, K = x0.shape[0], problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
     actions = action_tensor.numpy()
     r_states = r_scores = None
-    if params.rollout_check:
+    if rollout_check:
         r_states, r_scores = rollout(problem, library, action_tensor)
         r_states, r_scores = r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), r_scores.numpy()
     # where a pull or push leaves things is the dynamics model's to say when it is asked: after the
     # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
-    moved = states if r_states is None else r_states
-    checks = (grasps_fit(problem.skeleton, scene, actions) + clear_places(problem.skeleton, scene, actions, moved)
-              + clear_strokes(problem.skeleton, scene, actions, moved) + reachable_places(problem.skeleton, scene, actions, moved))
-    if r_states is not None:
-        checks = checks + effects_hold(problem.skeleton, scene, r_states)
-    ranking = rank(scores, states if r_states is None else states[:, : _nodes_before_stroke(problem.skeleton)], r_scores, r_states, checks)
-    best = ranking[0]
-    return Plan(
-        scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
-        np.stack(frames) if frames else None, time.perf_counter() - start_time, timings,
-    )
+    return {"actions": actions, "states": states, "scores": score_candidates(problem, x0, library), "rollout_scores": r_scores,
+            "checks": candidate_checks(problem.skeleton, problem.scene, actions, states, r_states)}
+
+
+def grasps_on_handle(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
+    """The chains with every pick of a hook moved onto the handle's axis (`Pick.on_handle`): there the
+    hook ends up in the hand where the plan's later steps take it to be. Drawn hook grasps were 2 cm
+    off in the hand in most rearrangement_push/2 plans, enough to set the hook down on a box."""
+    pick = PRIMITIVES["pick"]
+    actions = problem.layout.actions(x0).clone()  # (N, K, A)
+    for k, step in enumerate(problem.skeleton):
+        if step.primitive == "pick" and problem.scene.get(step.args[0]).kind == "hook":
+            for n in range(x0.shape[0]):
+                moved = pick.unscale(pick.on_handle(pick.scale(actions[n, k].numpy())))
+                actions[n, k] = torch.as_tensor(np.clip(moved, -1.0, 1.0), dtype=actions.dtype)
+    return problem.layout.join(problem.layout.states(x0), actions)
 
 
 def places_from_states(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
@@ -299,31 +344,6 @@ def settle_places(problem: ChainProblem, actions: np.ndarray, states: np.ndarray
             until = next((m for m in range(k + 1, len(problem.skeleton)) if row in problem.rows_moved_by(m + 1)), len(problem.skeleton))
             out[n, k + 1 : until + 1, row][:, list(E.POSE_FEATURES)] = pose  # a view, then its pose columns
     return out
-
-
-def _nodes_before_stroke(skeleton) -> int:
-    """How many leading nodes of the chain come before its first pull or push (all K + 1 without
-    one). The chain's states after a stroke are too far from what the actions do (12 cm after
-    hook_reach/2's pull) to be checked for interpenetration; where the rollout is there, it is
-    checked instead (hook_reach/2 0.43 -> 0.52 over 100 trials)."""
-    return next((k for k, step in enumerate(skeleton) if step.primitive in STROKES), len(skeleton)) + 1
-
-
-def rank(scores: np.ndarray, states: np.ndarray, rollout_scores: np.ndarray | None = None,
-         rollout_states: np.ndarray | None = None, checks: np.ndarray | None = None) -> np.ndarray:
-    """Candidates best first: first by how many of the physical checks they pass (the predicted
-    states; when given, the rollout of their actions, and `checks`, the others summed, fractions
-    allowed: box grasps that fit, the fractions of places and of strokes that keep clear and of the
-    strokes whose effect the rollout shows), then by the product of their Q scores (on both). Among
-    candidates that fail the same checks Q still decides; ties keep sampling order."""
-    q = np.prod(scores, axis=1)
-    passed = physically_possible(states).astype(int)
-    if rollout_scores is not None:
-        q = q * np.prod(rollout_scores, axis=1)
-        passed = passed + physically_possible(rollout_states)
-    if checks is not None:
-        passed = passed + checks
-    return np.lexsort((-q, -passed))
 
 
 @torch.no_grad()

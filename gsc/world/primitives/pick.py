@@ -86,6 +86,20 @@ class Pick(Primitive):
         azimuth = math.atan2(point[1], point[0])
         return Pose.make(point, top_down(canonical_gripper_yaw(o.pose.yaw + yaw, azimuth)))
 
+    def on_handle(self, physical: np.ndarray) -> np.ndarray:
+        """A hook grasp (physical parameters) moved along the line the fingers close on until it lies
+        on the handle's axis. Fingers closing off the axis do not keep the offset: a Franka hand's
+        coupled fingers centre the handle between them, and this world's (driven one by one) leave it
+        2 cm to the far side of the tool point for any offset beyond a few mm, so only a grasp on
+        the axis ends with the hook in the hand where the grasp put it. Grasps whose fingers close
+        within 60 degrees of along the handle are left as they are (the fingers cannot centre it)."""
+        x, y, z, yaw = physical
+        across = math.cos(yaw)  # at yaw 0 the fingers close along the hook's y axis
+        if abs(across) < 0.5:
+            return np.array(physical, dtype=float)
+        t = (O.HOOK_HANDLE_Y - y) / across
+        return np.array([x - t * math.sin(yaw), O.HOOK_HANDLE_Y, z, yaw])
+
     def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
         grasp = self.grasp_pose(scene, args[0], physical)
         above = at_height(grasp, O.LIFT_Z)
