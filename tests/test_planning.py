@@ -12,7 +12,7 @@ from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
 from gsc.planning.feasibility import (HAND_CLEARANCE, clear_picks, clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, place_room,
-                                      reachable_places)
+                                      reachable_places, strokes_in_reach)
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
@@ -89,7 +89,7 @@ def test_plan_shapes_determinism_and_known_dims(library):
         moved = more[0] if more else p.candidate_states
         acts = p.candidate_actions
         checks = grasps_fit(steps, scene, acts) + clear_places(steps, scene, acts, moved) + clear_strokes(steps, scene, acts, moved)
-        checks = checks + clear_picks(steps, scene, acts, moved)
+        checks = checks + clear_picks(steps, scene, acts, moved) + strokes_in_reach(steps, scene, acts, moved)
         checks = checks + reachable_places(steps, scene, acts, moved) + (effects_hold(steps, scene, more[0]) if more else 0.0)
         return checks + physically_possible(p.candidate_states) + sum(physically_possible(m) for m in more)
 

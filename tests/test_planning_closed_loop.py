@@ -61,3 +61,22 @@ def test_when_re_plans_run_out_the_run_goes_on_open_loop(world):
     assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]  # every step, once, as the baseline
     assert "out of re-plans: going on with the plan, open loop" in result.events[0].why
     assert all(e.why == "" for e in result.events[1:])  # the monitor is off from there on
+
+
+def test_a_step_q_doubts_but_the_world_shows_done_is_not_redone(world):
+    import numpy as np
+
+    from gsc.planning.closed_loop import monitor
+    from gsc.world.primitives import PRIMITIVES
+    from gsc.world.skeleton import parse
+
+    task = TASKS["hook_reach/1"]  # pick(hook), pull(yellow_box, hook), place(hook, table), pick(yellow_box)
+    scene = sample_scene(task, 0)
+    pick = PRIMITIVES["pick"]
+    out = pick.execute(world, scene, ("hook",), pick.heuristic(scene, ("hook",), np.random.default_rng(0)))
+    assert out.success and out.scene.held == "hook"
+    steps = parse(task.skeleton)
+    why, nxt = monitor(steps, 0, 0.1, out.scene, out.scene, task.goal, LoopConfig(q_threshold=0.5))
+    assert nxt == 1 and "Q = 0.10" in why  # re-plan from the pull: picking the hook again cannot run
+    why, nxt = monitor(steps, 0, 0.1, scene, scene, task.goal, LoopConfig(q_threshold=0.5))
+    assert nxt == 0  # the hook still on the table: the pick is redone

@@ -183,3 +183,28 @@ def test_a_pick_beside_a_standing_box_is_not_clear_and_one_in_the_open_is():
     assert clear_picks(skeleton, apart, np.array([[grasp]]), states)[0] == 1.0
     no_pick = parse(("place(red_box, rack)",))
     assert clear_picks(no_pick, scene, np.array([[grasp]]), states)[0] == 1.0  # nothing to check
+
+
+def test_a_push_that_needs_the_arm_down_next_to_its_base_is_out_of_reach():
+    import math
+
+    from gsc.planning.feasibility import strokes_in_reach
+    from gsc.world.poses import Pose
+    from gsc.world.robot import MIN_LOW_REACH
+
+    scene = sample_scene(TASKS["rearrangement_push/1"], 0)
+    pick, push = PRIMITIVES["pick"], PRIMITIVES["push"]
+    skeleton = parse(("pick(hook)", "push(yellow_box, hook, rack)"))
+    box, rack = scene.get("yellow_box"), scene.get("rack")
+    azimuth = math.atan2(rack.pose.position[1], rack.pose.position[0])
+    states = np.zeros((1, 3, E.ROWS, E.F))  # the walk reads the states only after a stroke
+    stroke = (-0.3, 0.2, 0.0, 0.0)  # the hook set down 30 cm behind the box, in front of the rack
+    for radius, in_reach in ((0.45, False), (0.60, True)):
+        at = scene.with_pose("yellow_box", Pose.make((radius * math.cos(azimuth), radius * math.sin(azimuth), box.pose.position[2]),
+                                                     box.pose.orientation))
+        grasp = pick.heuristic(at, ("hook",), np.random.default_rng(0))
+        held = pick.grasp_pose(at, "hook", pick.scale(grasp)).inverse() * at.get("hook").pose
+        start, _ = push.tool_poses(at, "yellow_box", np.array(stroke), held)
+        assert (math.hypot(*start.position[:2]) >= MIN_LOW_REACH) == in_reach
+        assert strokes_in_reach(skeleton, at, np.array([[grasp, push.unscale(stroke)]]), states)[0] == float(in_reach)
+    assert strokes_in_reach(skeleton[:1], scene, np.zeros((1, 1, 4)), states[:, :2])[0] == 1.0  # no stroke: nothing to check

@@ -113,7 +113,11 @@ def monitor(steps, index: int, q: float, observed: Scene, predicted: Scene, goal
         try:
             validate(steps[nxt:], observed)
         except SkeletonError as e:
-            why, nxt = f"precondition lost ({e})", resume_index(steps, observed, nxt)
+            # a step Q doubts but whose effect the world shows (the hand holds what it picked) is not
+            # redone: the search for where to go on may start past it
+            latest = nxt + 1 if q < config.q_threshold else nxt
+            lost = f"precondition lost ({e})"
+            why, nxt = (f"{why}; {lost}" if why else lost), resume_index(steps, observed, latest)
     return why, nxt
 
 

@@ -1,6 +1,6 @@
 """Physical sanity of candidate chains: solid parts that interpenetrate at a predicted state, box
 grasps the open fingers cannot straddle, places whose hand comes down on a neighbour, pulls or
-pushes that sweep one, strokes whose effect the rollout of the actions does not show, and places
+pushes that sweep one or ask the arm to reach down too close to its base, strokes whose effect the rollout of the actions does not show, and places
 that leave an object out of reach of the pick that needs it again.
 
 The success classifiers were trained on states the simulator produced, where two objects never
@@ -51,6 +51,7 @@ from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.primitives.pick import box_grasp_fits, hand_levels
+from gsc.world.robot import MIN_LOW_REACH
 from gsc.world.scene import Scene, SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
@@ -256,7 +257,7 @@ def candidate_checks(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
         checks["rollout_possible"] = physically_possible(rollout_states)
     checks["grasps_fit"] = grasps_fit(skeleton, scene, actions)
     for name, check in (("clear_picks", clear_picks), ("clear_places", clear_places), ("clear_strokes", clear_strokes),
-                        ("reachable_places", reachable_places)):
+                        ("strokes_in_reach", strokes_in_reach), ("reachable_places", reachable_places)):
         checks[name] = check(skeleton, scene, actions, moved)
     if rollout_states is not None:
         checks["effects_hold"] = effects_hold(skeleton, scene, rollout_states)
@@ -276,6 +277,25 @@ def rank(scores: np.ndarray, checks: dict[str, np.ndarray], rollout_scores: np.n
     if rollout_scores is not None:
         q = q * np.prod(rollout_scores, axis=1)
     return np.lexsort((-q, -sum(checks.values())))
+
+
+def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's pulls and pushes whose tool, where the hook is set down and
+    where the stroke ends, stays `MIN_LOW_REACH` from the base's axis, where the arm can take it
+    down to the table (1 for a chain without strokes); arguments as for `place_room`. In
+    rearrangement_push/1 a box placed at 0.47 m asked for a push from 0.18 m: the arm stopped 7 cm
+    short and swung the hook's head onto the box."""
+    strokes = sum(step.primitive in STROKES for step in skeleton)
+    if not strokes:
+        return np.ones(actions.shape[0])
+    inside = np.zeros(actions.shape[0])
+    for n in range(actions.shape[0]):
+        for k, step, before, _, held in walk(skeleton, scene, actions[n], states[n]):
+            if step.primitive in STROKES and held is not None:
+                prim = PRIMITIVES[step.primitive]
+                tools = prim.tool_poses(before, step.args[0], prim.scale(actions[n, k]), held)
+                inside[n] += min(np.hypot(*t.position[:2]) for t in tools) >= MIN_LOW_REACH
+    return inside / strokes
 
 
 def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:

@@ -31,6 +31,10 @@ CONTROL_EVERY = 2
 POSITION_GAIN = 1.0  # PyBullet's position-motor gains; softer gains let the tool lag by centimetres
 VELOCITY_GAIN = 1.0
 TOOL_YAW_AT_ZERO = math.pi / 4  # tool yaw minus the arm's azimuth when joint 7 is at zero
+# How close to the base's axis the tool point gets down to the table (3 cm up, pointing down): at
+# 0.24 m the arm reached to within 2 mm at azimuths -30, 0 and 30 degrees, at 0.20 m it stopped up
+# to 6.5 cm short, at 0.16 m 12 cm.
+MIN_LOW_REACH = 0.24
 
 
 class Panda:

@@ -76,9 +76,14 @@ class HookStroke(Primitive):
 
     withdraws: bool = False  # slide back to the start before lifting (a push ends with the head under the rack)
 
+    def tool_poses(self, scene: Scene, obj: str, physical: np.ndarray, held: Pose | None = None) -> tuple[Pose, Pose]:
+        """The tool's pose where the hook is set down and where the stroke ends (`held`: the hook's
+        pose in the tool frame, default the scene's grasp)."""
+        to_tool = (scene.grasp.offset if held is None else held).inverse()
+        return tuple(p * to_tool for p in self.hook_poses(scene, obj, physical))
+
     def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
-        offset = scene.grasp.offset.inverse()
-        start, end = (p * offset for p in self.hook_poses(scene, args[0], physical))
+        start, end = self.tool_poses(scene, args[0], physical)
         leave = start if self.withdraws else end
         cmds = [
             *travel(scene, at_height(start, O.LIFT_Z)),
