@@ -86,3 +86,13 @@ def test_the_gamma_examples_are_chosen_replayed_and_drawn(tmp_path):
         assert example["prediction_error_cm"]
     assert json.loads((tmp_path / "gamma" / "examples.json").read_text()) == summary
     assert (tmp_path / "gamma" / "examples.png").stat().st_size > 10_000
+
+
+def test_the_main_tables_plan_settings_fill_in_under_the_given_ones():
+    from gsc.eval.studies import CLEAR, main_plan
+
+    plan = main_plan("hook_reach/2", {"candidates": 16, "rounds": 1})
+    assert plan["candidates"] == 16 and plan["rounds"] == 1  # what the command line says wins
+    assert plan["refine"] == CLEAR["refine"] and plan["constraints"] == CLEAR["constraints"]
+    own = {"constraints": [{"kind": "spread_placements", "weight": 1.0}]}
+    assert main_plan("constrained_packing/1", own) == own  # a plan with its own constraints is left alone

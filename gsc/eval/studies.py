@@ -26,18 +26,19 @@ from gsc.world.tasks import TASKS
 
 SPREAD = ({"kind": "spread_placements", "weight": 1.0},)
 # The main table's plans: no guidance, the drawn chains' places refined towards room for the hand
-# (gsc.planning.planner.refine_actions). On packing, spread guidance, the paper's, made no difference
+# (gsc.planning.planner.refine_actions), up to three batches of candidates drawn while none passes
+# every physical check. On packing, spread guidance, the paper's, made no difference
 # (the constraints study); most failures were hands coming down on a neighbour.
-CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "weight": 100.0},)}
+CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "weight": 100.0},), "rounds": 3}
 GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")
 LOOP_TASKS = ("hook_reach/1", "constrained_packing/2", "rearrangement_push/1")
 
 
 def main_plan(task: str, plan: dict) -> dict:
-    """GSC's settings for the main table on `task`: the drawn places refined (`CLEAR`) unless the
+    """GSC's settings for the main table on `task`: `CLEAR` under the plan's own settings, unless the
     plan names its own constraints."""
-    return plan if "constraints" in plan else {**plan, **CLEAR}
+    return plan if "constraints" in plan else {**CLEAR, **plan}
 
 
 def run_main(base: EvalConfig, root: Path, tasks=tuple(TASKS), planners=("gsc", "random_cem", "policy_cem"), runner=None) -> dict:
