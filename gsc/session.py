@@ -24,6 +24,7 @@ from gsc.world.skeleton import Skeleton, SkeletonError, parse, to_json, validate
 
 SCHEMA = 1
 ARRAYS = ("candidate_actions", "candidate_states", "candidate_scores", "ranking")
+CHECK = "check_"  # + a physical check's name: that check per candidate (N,), where the plan has them
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -41,6 +42,11 @@ class Session:
     plan: dict[str, np.ndarray] | None = None  # ARRAYS (+ "trace"), as in gsc.planning.planner.Plan
     created: float = field(default_factory=time.time)
 
+    def checks(self) -> dict[str, np.ndarray] | None:
+        """The plan's physical checks per candidate by name, or None where it has none saved."""
+        found = {k.removeprefix(CHECK): v for k, v in (self.plan or {}).items() if k.startswith(CHECK)}
+        return found or None
+
     def chosen(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(actions (K, 4), scores (K,)) of the chosen candidate, or None before planning."""
         if self.plan is None:
@@ -54,6 +60,7 @@ def from_plan(name: str, plan, task: str | None = None) -> Session:
     arrays = {k: getattr(plan, k) for k in ARRAYS}
     if plan.trace is not None:
         arrays["trace"] = plan.trace
+    arrays.update({CHECK + name: values for name, values in (plan.checks or {}).items()})
     return Session(name, plan.scene, plan.skeleton, plan.params.to_json(), task, arrays)
 
 
@@ -142,6 +149,9 @@ def _load_arrays(directory: Path, doc: dict, K: int) -> dict[str, np.ndarray]:
             raise SessionError(f"{path}: {k} holds non-finite values")
     if sorted(arrays["ranking"].tolist()) != list(range(N)):
         raise SessionError(f"{path}: ranking is not a permutation of the candidates")
+    for k in (k for k in arrays if k.startswith(CHECK)):
+        if arrays[k].shape != (N,) or not np.all((arrays[k] >= 0.0) & (arrays[k] <= 1.0)):
+            raise SessionError(f"{path}: {k} must hold one fraction in [0, 1] per candidate ({N}), got shape {arrays[k].shape}")
     if "trace" in arrays and (arrays["trace"].ndim != 3 or arrays["trace"].shape[1] != N):
         raise SessionError(f"{path}: trace has shape {arrays['trace'].shape}, expected (steps, {N}, D)")
     return arrays

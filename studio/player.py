@@ -128,9 +128,10 @@ class PlayerPanel:
             self.choice.disabled = True
             return
         rows = S.candidate_rows(plan)
-        lines = ["| rank | candidate | Q | Q per step |", "|---|---|---|---|"]
-        for r, i, q, per in rows:
-            lines.append(f"| {r + 1} | #{i} | {q:.3f} | {' '.join(f'{v:.2f}' for v in per)} |")
+        lines = ["| rank | candidate | Q | Q per step | fails |", "|---|---|---|---|---|"]
+        for r, i, q, per, failed in rows:
+            fails = "-" if failed is None else (", ".join(failed) or "none")
+            lines.append(f"| {r + 1} | #{i} | {q:.3f} | {' '.join(f'{v:.2f}' for v in per)} | {fails} |")
         if len(plan.ranking) > len(rows):
             lines.append(f"\n{len(plan.ranking) - len(rows)} more candidates not listed.")
         self.table.content = "\n".join(lines)

@@ -54,7 +54,7 @@ def read(path: str | Path) -> Loaded:
         raise SessionError(f"{path}: params: {e}") from None
     plan = None
     if session.plan is not None:
-        plan = Plan.from_arrays(session.scene, session.skeleton, params, session.plan)
+        plan = Plan.from_arrays(session.scene, session.skeleton, params, session.plan, session.checks())
         if plan.trace is not None:
             dim = ChainSpec.of(session.scene, session.skeleton).layout.dim
             if plan.trace.shape[2] != dim:

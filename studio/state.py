@@ -384,10 +384,12 @@ def chosen(state: StudioState) -> Plan:
     return state.plan.candidate(state.rank)
 
 
-def candidate_rows(plan: Plan, limit: int = 8) -> list[tuple[int, int, float, list[float]]]:
-    """(rank, candidate index, product of Q, Q per step) of the best `limit` candidates."""
+def candidate_rows(plan: Plan, limit: int = 8) -> list[tuple[int, int, float, list[float], list[str] | None]]:
+    """(rank, candidate index, product of Q, Q per step, the physical checks it does not pass in
+    full or None where the plan does not say) of the best `limit` candidates."""
     rows = []
     for r, i in enumerate(plan.ranking[:limit]):
         q = plan.candidate_scores[int(i)]
-        rows.append((r, int(i), float(np.prod(q)), [float(v) for v in q]))
+        failed = None if plan.checks is None else [name for name, v in plan.checks.items() if v[int(i)] < 1.0]
+        rows.append((r, int(i), float(np.prod(q)), [float(v) for v in q], failed))
     return rows

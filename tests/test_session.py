@@ -22,6 +22,7 @@ def make_session(name="demo", with_plan=True) -> Session:
         "candidate_scores": rng.uniform(0, 1, (N, K)).astype(np.float32),
         "ranking": np.array([2, 0, 1]),
         "trace": rng.normal(size=(5, N, 100)).astype(np.float32),
+        "check_clear_picks": np.array([1.0, 0.5, 0.0]),
     }
     params = PlanParams(gamma=0.3, constraints=({"kind": "spread_placements", "weight": 1.0},)).to_json()
     return Session(name, scene, task.steps, params, task.name, arrays if with_plan else None)
@@ -35,8 +36,9 @@ def test_round_trip(tmp_path):
     for k, v in s.plan.items():
         assert np.array_equal(back.plan[k], v), k
     assert np.array_equal(back.chosen()[0], s.plan["candidate_actions"][2])
-    plan = Plan.from_arrays(back.scene, back.skeleton, PlanParams.from_json(back.params), back.plan)
+    plan = Plan.from_arrays(back.scene, back.skeleton, PlanParams.from_json(back.params), back.plan, back.checks())
     assert plan.chosen == 2 and PlanParams.from_json(back.params).gamma == 0.3
+    assert list(plan.checks) == ["clear_picks"] and np.array_equal(plan.checks["clear_picks"], [1.0, 0.5, 0.0])
     assert list_sessions(tmp_path) == ["demo"]
     save(make_session("empty", with_plan=False), tmp_path)
     assert load(tmp_path / "empty").plan is None
@@ -53,6 +55,7 @@ def test_round_trip(tmp_path):
         (lambda d: (d / "trace.npz").unlink(), "arrays are missing"),
         (lambda d: (d / "trace.npz").write_bytes(b"garbage"), "unreadable"),
         (lambda d: np.savez(d / "trace.npz", ranking=np.array([0, 0, 1])), "missing arrays"),
+        (lambda d: _edit_arrays(d, check_clear_picks=np.array([1.0, 2.0, 0.0])), "check_clear_picks must hold one fraction"),
     ],
 )
 def test_corrupt_sessions_are_refused(tmp_path, damage, message):
@@ -73,3 +76,9 @@ def _edit(directory, change):
     doc = json.loads((directory / "session.json").read_text())
     change(doc)
     (directory / "session.json").write_text(json.dumps(doc))
+
+
+def _edit_arrays(directory, **changes):
+    with np.load(directory / "trace.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(directory / "trace.npz", **{**arrays, **changes})

@@ -183,6 +183,8 @@ def test_plan_progress_player_and_candidates(studio):
     assert s.player.timeline.max == 8 and s.player.timeline.value == 8
     table = s.player.table.content
     assert table.count("\n| ") == 6 and f"#{plan.ranking[0]}" in table.splitlines()[2]
+    failed = [name for name, v in plan.checks.items() if v[plan.ranking[0]] < 1.0]
+    assert table.splitlines()[2].endswith(f"| {', '.join(failed) or 'none'} |")  # the checks the best one fails
     ghosts = s.chain_view._nodes["ghosts/hook"]
     clean = np.array(ghosts.batched_positions)
     s.player.timeline.value = 2  # scrub back towards the noise

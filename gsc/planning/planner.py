@@ -149,12 +149,13 @@ class Plan:
                        scores=self.candidate_scores[i], ranking=np.concatenate([[i], np.delete(self.ranking, rank)]))
 
     @staticmethod
-    def from_arrays(scene: Scene, skeleton: Skeleton, params: PlanParams, arrays: dict) -> "Plan":
-        """A Plan rebuilt from its saved arrays (gsc.session)."""
+    def from_arrays(scene: Scene, skeleton: Skeleton, params: PlanParams, arrays: dict, checks: dict | None = None) -> "Plan":
+        """A Plan rebuilt from its saved arrays and checks (gsc.session)."""
         ranking = np.asarray(arrays["ranking"])
         i = int(ranking[0])
         cand_a, cand_s, cand_q = (np.asarray(arrays[k]) for k in ("candidate_actions", "candidate_states", "candidate_scores"))
-        return Plan(scene, skeleton, params, cand_a[i], cand_s[i], cand_q[i], cand_a, cand_s, cand_q, ranking, arrays.get("trace"))
+        return Plan(scene, skeleton, params, cand_a[i], cand_s[i], cand_q[i], cand_a, cand_s, cand_q, ranking, arrays.get("trace"),
+                    checks=checks)
 
     def predicted_scene(self, k: int) -> Scene:
         """The predicted state after step k (0: the start) as a Scene."""
