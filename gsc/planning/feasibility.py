@@ -1,7 +1,8 @@
 """Physical sanity of candidate chains: solid parts that interpenetrate at a predicted state, box
-grasps the open fingers cannot straddle, places whose hand comes down on a neighbour, pulls or
-pushes that sweep one or ask the arm to reach down too close to its base, strokes whose effect the rollout of the actions does not show, and places
-that leave an object out of reach of the pick that needs it again.
+grasps the open fingers cannot straddle, picks and places whose hand comes down on a neighbour,
+pulls or pushes that sweep one or ask the arm to reach down too close to its base, strokes whose
+effect the rollout of the actions does not show, and places that leave an object out of reach of
+the pick that needs it again. `candidate_checks` runs them all; `rank` orders candidates by them.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
@@ -27,6 +28,10 @@ own constrained_packing/1 plans (40 trials, 81 places executed), places whose ha
 cm of such an object hit a neighbour on the way down 29 times in 32, those 1-3 cm away 5 in 13,
 those further 1 in 36. A chain is credited with the fraction of its places that are clear: in
 packing four boxes few chains have them all.
+
+The pick check is the hand check at each grasp, against everything but the object picked (and
+what rests on it), with `PICK_CLEARANCE`: in 6 rearrangement_push/2 trials whose first pick hit a
+box, the chosen grasp's hand overlapped it (0 room).
 
 The stroke check follows the same walk to each pull and push and sweeps the hook, the hand
 holding it and the stroked object along the stroke, a push's rack counting by its legs

@@ -261,8 +261,9 @@ def plan(
 
 def _draw(problem: ChainProblem, params: PlanParams, generator: torch.Generator, library: SkillLibrary, record,
           timings: dict) -> torch.Tensor:
-    """One batch of `params.candidates` chains: sampled, then their places set from the states and
-    refined where asked; the time each part took is added to `timings`."""
+    """One batch of `params.candidates` chains: sampled, then (as asked) their hook grasps put on the
+    handle, their places set from the states and refined; the time sampling and refining took is
+    added to `timings`."""
     t0 = time.perf_counter()
     x0 = sample_chain(problem, params, generator, library, record)
     timings["sampling_s"] += time.perf_counter() - t0
