@@ -288,8 +288,8 @@ def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     """(N,) the fraction of the chain's pulls and pushes whose tool, where the hook is set down and
     where the stroke ends, stays `MIN_LOW_REACH` from the base's axis, where the arm can take it
     down to the table (1 for a chain without strokes); arguments as for `place_room`. In
-    rearrangement_push/1 a box placed at 0.47 m asked for a push from 0.18 m: the arm stopped 7 cm
-    short and swung the hook's head onto the box."""
+    rearrangement_push/1 a box placed at 0.47 m asked for a push from 0.18 m: the tool stayed about 8
+    cm off its line down and the hook's head came down on the box."""
     strokes = sum(step.primitive in STROKES for step in skeleton)
     if not strokes:
         return np.ones(actions.shape[0])
