@@ -224,22 +224,45 @@ def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     return inside / len(later)
 
 
+def _per_stroke(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, passes) -> np.ndarray:
+    """(N,) the fraction of the chain's pulls and pushes that `passes(prim, physical parameters, step,
+    scene before, scene after, held)` (1 for a chain without strokes), following each candidate's
+    walk; arguments as for `place_room`."""
+    strokes = sum(step.primitive in STROKES for step in skeleton)
+    if not strokes:
+        return np.ones(actions.shape[0])
+    passed = np.zeros(actions.shape[0])
+    for n in range(actions.shape[0]):
+        for k, step, before, after, held in walk(skeleton, scene, actions[n], states[n]):
+            if step.primitive in STROKES and held is not None:
+                prim = PRIMITIVES[step.primitive]
+                passed[n] += passes(prim, prim.scale(actions[n, k]), step, before, after, held)
+    return passed / strokes
+
+
 def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's pulls and pushes whose hook, hand and stroked object keep
     `STROKE_CLEARANCE` from the objects they should leave alone (`HookStroke.clearance`, the
     stroked object carried to where `states` put it; 1 for a chain without strokes); arguments as
     for `place_room`."""
-    strokes = sum(step.primitive in STROKES for step in skeleton)
-    if not strokes:
-        return np.ones(actions.shape[0])
-    clear = np.zeros(actions.shape[0])
-    for n in range(actions.shape[0]):
-        for k, step, before, after, held in walk(skeleton, scene, actions[n], states[n]):
-            if step.primitive in STROKES and held is not None:
-                prim = PRIMITIVES[step.primitive]
-                end = after.get(step.args[0]).pose.position
-                clear[n] += prim.clearance(before, step.args, prim.scale(actions[n, k]), held, end) >= STROKE_CLEARANCE
-    return clear / strokes
+    def clear(prim, physical, step, before, after, held) -> bool:
+        end = after.get(step.args[0]).pose.position
+        return prim.clearance(before, step.args, physical, held, end) >= STROKE_CLEARANCE
+
+    return _per_stroke(skeleton, scene, actions, states, clear)
+
+
+def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(N,) the fraction of the chain's pulls and pushes whose tool, where the hook is set down and
+    where the stroke ends, stays `MIN_LOW_REACH` from the base's axis, where the arm can take it
+    down to the table (1 for a chain without strokes); arguments as for `place_room`. In
+    rearrangement_push/1 a box placed at 0.47 m asked for a push from 0.18 m: the tool stayed about 8
+    cm off its line down and the hook's head came down on the box."""
+    def in_reach(prim, physical, step, before, after, held) -> bool:
+        tools = prim.tool_poses(before, step.args[0], physical, held)
+        return min(np.hypot(*t.position[:2]) for t in tools) >= MIN_LOW_REACH
+
+    return _per_stroke(skeleton, scene, actions, states, in_reach)
 
 
 def nodes_before_stroke(skeleton) -> int:
@@ -282,25 +305,6 @@ def rank(scores: np.ndarray, checks: dict[str, np.ndarray], rollout_scores: np.n
     if rollout_scores is not None:
         q = q * np.prod(rollout_scores, axis=1)
     return np.lexsort((-q, -sum(checks.values())))
-
-
-def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """(N,) the fraction of the chain's pulls and pushes whose tool, where the hook is set down and
-    where the stroke ends, stays `MIN_LOW_REACH` from the base's axis, where the arm can take it
-    down to the table (1 for a chain without strokes); arguments as for `place_room`. In
-    rearrangement_push/1 a box placed at 0.47 m asked for a push from 0.18 m: the tool stayed about 8
-    cm off its line down and the hook's head came down on the box."""
-    strokes = sum(step.primitive in STROKES for step in skeleton)
-    if not strokes:
-        return np.ones(actions.shape[0])
-    inside = np.zeros(actions.shape[0])
-    for n in range(actions.shape[0]):
-        for k, step, before, _, held in walk(skeleton, scene, actions[n], states[n]):
-            if step.primitive in STROKES and held is not None:
-                prim = PRIMITIVES[step.primitive]
-                tools = prim.tool_poses(before, step.args[0], prim.scale(actions[n, k]), held)
-                inside[n] += min(np.hypot(*t.position[:2]) for t in tools) >= MIN_LOW_REACH
-    return inside / strokes
 
 
 def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
