@@ -93,6 +93,22 @@ def test_a_box_grasp_fits_when_the_box_is_narrower_than_the_open_fingers(sx, sy,
     assert box_grasp_fits((sx, sy, 0.08), yaw) == (width <= MAX_WIDTH - 0.01)
 
 
+@settings(max_examples=150, deadline=None)
+@given(sizes, sizes, yaws, st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(0.0, 0.03))
+def test_an_off_centre_box_grasp_fits_while_the_nearer_finger_has_room_and_the_pads_are_over_the_box(sx, sy, yaw, along, across, further):
+    size = (sx, sy, 0.08)
+    closing, side = np.array([-math.sin(yaw), math.cos(yaw)]), np.array([math.cos(yaw), math.sin(yaw)])
+    point = along * closing + across * side
+    fits = box_grasp_fits(size, yaw, point)
+    assert fits == box_grasp_fits(size, yaw, -point) == box_grasp_fits(size, yaw + math.pi, point)  # symmetric fingers
+    room = (MAX_WIDTH - 0.01) / 2 - width_across_fingers(size, yaw) / 2 - abs(along)
+    pads = abs(math.cos(yaw)) * sx / 2 + abs(math.sin(yaw)) * sy / 2 - 0.01 - abs(across)
+    if min(room, pads) > 1e-9 or min(room, pads) < -1e-9:
+        assert fits == (min(room, pads) > 0)
+    if not fits and room < 0:  # further out along the closing line never fits again
+        assert not box_grasp_fits(size, yaw, point + np.sign(along or 1.0) * further * closing)
+
+
 def test_a_chain_whose_box_grasp_is_too_wide_ranks_last():
     scene = sample_scene(TASKS["constrained_packing/2"], 0)
     skeleton = parse(TASKS["constrained_packing/2"].skeleton)[:2]  # pick(red_box), place(red_box, rack)
@@ -103,6 +119,8 @@ def test_a_chain_whose_box_grasp_is_too_wide_ranks_last():
     place = np.array([0.0, 0.0, 0.0, 1.0])  # the place's yaw at its end of the range: no grasp, not checked
     actions = np.stack([np.stack([across_wide, place]), np.stack([across_narrow, place])])
     assert list(grasps_fit(skeleton, scene, actions)) == [False, True]
+    off_centre = pick.unscale((0.0, 0.02, 0.0, 0.0))  # 2 cm along the closing line: the nearer finger lands on the box
+    assert not grasps_fit(skeleton, scene, np.stack([np.stack([off_centre, place])]))[0]
     s = E.normalize(E.encode(scene))
     states = np.stack([np.stack([s, s, s])] * 2)
     checks = {"possible": physically_possible(states), "grasps_fit": grasps_fit(skeleton, scene, actions)}

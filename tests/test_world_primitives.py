@@ -12,6 +12,7 @@ from gsc.world import predicates as P
 from gsc.world.motion import MotionScript
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES, PrimitiveError
+from gsc.world.primitives.pick import box_grasp_fits
 from gsc.world.scene import Scene, make_object, resting_pose
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -93,6 +94,17 @@ def test_a_grasp_beside_the_box_closes_on_nothing(world):
     params = PICK.unscale((0.2, 0.1, 0.0, 0.0))  # 20 cm off along x, 10 cm along y
     out = PICK.execute(world, scene, ("red_box",), params)
     assert not out.success and "closed on nothing" in out.reason
+
+
+def test_a_grasp_whose_nearer_finger_comes_down_on_the_box_fails_and_does_not_fit(world):
+    scene = Scene((at("blue_box", 0.5, 0.05, 0.2),))  # 5 x 5 cm: 6.8 cm across the fingers turned 30 degrees
+    z = PICK.scale(PICK.heuristic(scene, ("blue_box",), np.random.default_rng(0)))[2]
+    yaw = math.radians(30)
+    for along, holds in ((0.0, True), (0.02, False)):  # along the line the fingers close on
+        point = (-math.sin(yaw) * along, math.cos(yaw) * along)
+        assert box_grasp_fits(scene.get("blue_box").size, yaw, point) == holds
+        out = PICK.execute(world, scene, ("blue_box",), PICK.unscale((*point, z, yaw)))
+        assert out.success == holds, out.reason
 
 
 def test_placing_onto_another_box_is_a_collision(world):

@@ -128,14 +128,15 @@ def physically_possible(states: np.ndarray, clearance: float = -0.005) -> np.nda
 
 
 def grasps_fit(skeleton, scene: Scene, actions: np.ndarray) -> np.ndarray:
-    """(N,) True where every pick of a box in the chain has the open fingers straddle it; actions
-    (N, K, A) normalised, the skeleton's steps parsed, sizes from `scene`."""
+    """(N,) True where every pick of a box in the chain has the open fingers straddle it
+    (`box_grasp_fits` at the grasp's point and yaw); actions (N, K, A) normalised, the skeleton's
+    steps parsed, sizes from `scene`."""
     fits = np.ones(actions.shape[0], dtype=bool)
     pick = PRIMITIVES["pick"]
     for k, step in enumerate(skeleton):
         o = scene.get(step.args[0]) if step.primitive == "pick" else None
         if o is not None and o.kind == "box":
-            fits &= np.array([box_grasp_fits(o.size, pick.scale(a)[3]) for a in actions[:, k]])
+            fits &= np.array([box_grasp_fits(o.size, g[3], g[:2]) for g in map(pick.scale, actions[:, k])])
     return fits
 
 

@@ -115,11 +115,11 @@ TASKS: dict[str, Task] = {
         ),
         Task(
             "rearrangement_push/2",
-            "Three boxes and the hook in the workspace, yellow in front of the rack beyond it: move the hook and the cyan box, then push yellow under the rack.",
+            "Three boxes and the hook in the workspace, yellow in front of the rack beyond it, red out of its way: move the hook and the cyan box, then push yellow under the rack.",
             (("rack", "rack_beyond"), ("yellow_box", "front_of_rack"), ("hook", "workspace"), ("cyan_box", "workspace"), ("red_box", "workspace")),
             (
                 "beyondworkspace(rack)", "inworkspace(hook)", "inworkspace(cyan_box)", "inworkspace(yellow_box)",
-                "infront(yellow_box, rack)",
+                "infront(yellow_box, rack)", "nonblocking(yellow_box, red_box)",
                 *_free("hook", "cyan_box", "red_box"),
             ),
             (*_pick_place("hook", "table"), *_pick_place("cyan_box", "table"), "pick(hook)", "push(yellow_box, hook, rack)"),
