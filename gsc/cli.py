@@ -30,8 +30,13 @@ def _world_demo(args: argparse.Namespace) -> int:
 
 def _world_check(args: argparse.Namespace) -> int:
     from gsc.world.check import CheckConfig, run_check
+    from gsc.world.tasks import get as get_task
 
-    report = run_check(CheckConfig(seeds=args.seeds, oracle_seeds=args.oracle_seeds, seed=args.seed))
+    tasks = None if args.tasks is None else tuple(t.strip() for t in args.tasks.split(",") if t.strip())
+    for name in tasks or ():
+        get_task(name)  # an unknown name fails here, with the known ones listed
+    report = run_check(CheckConfig(seeds=args.seeds, oracle_seeds=args.oracle_seeds, seed=args.seed, tasks=tasks,
+                                   primitives=tasks is None))
     _write_json(args.json, report)
     return 0
 
@@ -46,6 +51,7 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--seeds", type=int, default=100, help="scenes per primitive and seeds per task sampler")
     check.add_argument("--oracle-seeds", type=int, default=20, help="seeds per task for the oracle")
     check.add_argument("--seed", type=int, default=0)
+    check.add_argument("--tasks", default=None, help="comma-separated: check only these tasks, not the primitives")
     check.add_argument("--json", default=None)
     check.set_defaults(func=_world_check)
 

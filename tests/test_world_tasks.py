@@ -1,5 +1,7 @@
 """The ten tasks: seeded sampling meets the initial predicates, and the oracle solves them."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -42,3 +44,14 @@ def test_world_demo_command(capsys):
     assert main(["world", "demo", "--task", "hook_reach/1", "--seed", "0"]) == 0
     out = capsys.readouterr().out
     assert "step 4: pick(yellow_box)" in out and "goal holds" in out
+
+
+def test_world_check_of_one_task(tmp_path):
+    out = tmp_path / "check.json"
+    assert main(["world", "check", "--tasks", "hook_reach/1", "--seeds", "2", "--oracle-seeds", "1", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["primitives"] == {} and list(report["tasks"]) == ["hook_reach/1"]
+    assert report["tasks"]["hook_reach/1"] == {"valid_scenes": 1.0, "oracle_success": 1.0}  # the oracle solves its scene
+    assert report["config"]["tasks"] == ["hook_reach/1"] and report["primitives_per_second"] > 0
+    with pytest.raises(KeyError, match="unknown task"):
+        main(["world", "check", "--tasks", "hook_reach/9"])

@@ -7,6 +7,9 @@
   `oracle_success` the oracle's success over `oracle_seeds` seeds;
 - primitives_per_second: primitive executions (reset, physics, judgement) per second of wall time
   in this one process, so on one core.
+
+`CheckConfig.tasks` picks the tasks (all ten by default) and `primitives` whether the primitives are
+measured too (`gsc world check --tasks T` checks only those tasks).
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ class CheckConfig:
     seeds: int = 100
     oracle_seeds: int = 20
     seed: int = 0
+    tasks: tuple[str, ...] | None = None  # the tasks to check (default: all ten)
+    primitives: bool = True  # also measure the primitives
 
 
 def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
@@ -50,12 +55,14 @@ def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
 
 
 def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dict:
-    bar = tqdm(total=len(VARIANTS) * config.seeds + len(TASKS) * (config.seeds + config.oracle_seeds),
+    tasks = {name: TASKS[name] for name in (TASKS if config.tasks is None else config.tasks)}
+    variants = VARIANTS if config.primitives else ()
+    bar = tqdm(total=len(variants) * config.seeds + len(tasks) * (config.seeds + config.oracle_seeds),
                desc="world check", file=sys.stderr, disable=not progress)
     report: dict = {"primitives": {}, "tasks": {}}
     executions, seconds = 0, 0.0
     with TableWorld() as world:
-        for i, variant in enumerate(VARIANTS):
+        for i, variant in enumerate(variants):
             rng = np.random.default_rng([config.seed, i])
             successes = 0
             for _ in range(config.seeds):
@@ -69,7 +76,7 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 successes += out.success
                 bar.update()
             report["primitives"][variant] = successes / config.seeds
-        for name, task in TASKS.items():
+        for name, task in tasks.items():
             valid = 0
             for seed in range(config.seeds):
                 try:
@@ -91,5 +98,6 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
             report["tasks"][name] = {"valid_scenes": valid / config.seeds, "oracle_success": solved / config.oracle_seeds}
     bar.close()
     report["primitives_per_second"] = executions / seconds
-    report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed}
+    report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed, "tasks": list(tasks),
+                        "primitives": config.primitives}
     return report
