@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 PRECISIONS = ("fp32", "bf16")  # the keys of gsc.models.library.PRECISIONS (the CLI imports torch only for a command)
+LOOP_MODES = ("replan", "open", "blind")  # gsc.eval.evaluate.LOOP_MODES, for the same reason
 PRECISION_HELP = "the score networks' (default: bf16 where the CPU has native bf16, else fp32)"
 
 
@@ -207,7 +208,8 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", default=None)
     p.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--ray", default=None, help="run on Ray: 'local' or a cluster address (default: local processes)")
-    p.add_argument("--closed-loop", default=None, choices=["replan", "open"], help="execute-monitor-replan, or its open-loop baseline")
+    p.add_argument("--closed-loop", default=None, choices=LOOP_MODES,
+                   help="execute-monitor-replan, or its baselines: open loop, or blind (the rehearsed motions replayed)")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
     p.set_defaults(func=_eval)
     st = sub.add_parser("study", help="an evaluation campaign: main table, constraints, gamma, closed loop")

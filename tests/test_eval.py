@@ -54,14 +54,24 @@ def test_report_builds_from_results(tmp_path):
     assert (tmp_path / "success.png").stat().st_size > 1000 and json.loads((tmp_path / "summary.json").read_text()) == summary
 
 
-@pytest.mark.parametrize("mode", ["replan", "open"])
+@pytest.mark.parametrize("mode", ["replan", "open", "blind"])
 def test_closed_loop_trials_run_with_a_perturbation(tmp_path, tiny_models, mode):
     config = EvalConfig(task="hook_reach/1", planner="gsc", trials=1, seed=1, models=str(tiny_models),
                         plan={"candidates": 2, "steps": 2}, closed_loop=mode, perturb_after=2)
     record = evaluate(config, progress=False)["trials"][0]
     assert record["events"] and all(0.0 <= e["q"] <= 1.0 for e in record["events"])
-    if mode == "open":
+    if mode != "replan":
         assert record["replans"] == 0 and [e["step"] for e in record["events"]] == [1, 2, 3, 4]
+
+
+def test_the_command_line_offers_every_closed_loop_mode():
+    from gsc import cli
+    from gsc.eval.evaluate import LOOP_MODES
+    from gsc.eval.studies import LOOP_LABELS
+
+    assert cli.LOOP_MODES == LOOP_MODES == tuple(LOOP_LABELS)
+    with pytest.raises(ValueError, match="closed_loop is one of replan, open, blind"):
+        EvalConfig(task="hook_reach/1", closed_loop="shut")
 
 
 def test_a_bf16_evaluation_records_its_precision_and_a_bad_one_is_refused(tmp_path, tiny_models):

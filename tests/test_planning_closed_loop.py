@@ -1,12 +1,17 @@
 """The closed loop: it stops, successful, as soon as the goal holds, even mid-skeleton."""
 
+import numpy as np
+import pytest
 import torch
 
 from gsc.models.untrained import untrained_library
-from gsc.planning.closed_loop import LoopConfig, run_closed_loop
+from gsc.planning.closed_loop import LoopConfig, rehearse, run_closed_loop
 from gsc.planning.planner import PlanParams
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import resting_pose
+from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
 
@@ -80,3 +85,27 @@ def test_a_step_q_doubts_but_the_world_shows_done_is_not_redone(world):
     assert nxt == 1 and "Q = 0.10" in why  # re-plan from the pull: picking the hook again cannot run
     why, nxt = monitor(steps, 0, 0.1, scene, scene, task.goal, LoopConfig(q_threshold=0.5))
     assert nxt == 0  # the hook still on the table: the pick is redone
+
+
+def test_a_blind_replay_misses_a_displaced_box_that_the_open_loop_grounds_its_grasp_on(world):
+    scene = sample_scene(TASKS["hook_reach/1"], 0)
+    scene = scene.with_pose("yellow_box", resting_pose("box", scene.get("yellow_box").size, 0.5, 0.1, 0.3))  # in the workspace
+    steps = parse(("pick(yellow_box)",))
+    pick = PRIMITIVES["pick"]
+    action = pick.heuristic(scene, ("yellow_box",), np.random.default_rng(0))
+    (script,) = rehearse(world, scene, steps, action[None])
+    box = scene.get("yellow_box")
+    displaced = scene.with_pose("yellow_box", Pose.make(box.pose.position + np.array([0.0, 0.08, 0.0]), box.pose.orientation))
+    assert pick.execute(world, displaced, ("yellow_box",), action).success  # grounded in where the box is now
+    blind = pick.execute(world, displaced, ("yellow_box",), action, script)  # the rehearsed motions, where it was
+    assert not blind.success and "closed on nothing" in blind.reason
+
+
+def test_a_blind_run_is_the_open_loop_without_grounding_and_does_not_re_plan(world):
+    task = TASKS["hook_reach/1"]
+    scene = sample_scene(task, 0)
+    args = (world, scene, task.skeleton, task.goal, PlanParams(candidates=2, steps=2), untrained_library(), torch.Generator().manual_seed(0))
+    result = run_closed_loop(*args, replan=False, blind=True)
+    assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="does not re-plan"):
+        run_closed_loop(*args, blind=True)

@@ -34,6 +34,7 @@ from gsc.world.sim import TableWorld
 from gsc.world.tasks import get, sample_scene
 
 PLANNERS = ("gsc", "random_cem", "policy_cem", "oracle")
+LOOP_MODES = ("replan", "open", "blind")  # gsc.planning.closed_loop: re-planning, and its two baselines
 
 
 @dataclass(frozen=True)
@@ -49,15 +50,15 @@ class EvalConfig:
     cem: dict = field(default_factory=dict)  # CEMParams fields for the CEM planners
     models: str | None = None
     precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
-    closed_loop: str | None = None  # "replan" (execute-monitor-replan) or "open" (its open-loop baseline), gsc only
+    closed_loop: str | None = None  # "replan" (execute-monitor-replan), or its baselines "open" and "blind", gsc only
     perturb_after: int | None = None  # the perturbation protocol: displace an object after this step (1-based)
 
     def __post_init__(self):
         get(self.task)
         if self.planner not in PLANNERS:
             raise ValueError(f"unknown planner {self.planner!r} (known: {', '.join(PLANNERS)})")
-        if self.closed_loop not in (None, "replan", "open") or (self.closed_loop and self.planner != "gsc"):
-            raise ValueError("closed_loop is 'replan' or 'open', with the gsc planner")
+        if self.closed_loop not in (None, *LOOP_MODES) or (self.closed_loop and self.planner != "gsc"):
+            raise ValueError(f"closed_loop is one of {', '.join(LOOP_MODES)}, with the gsc planner")
         if self.trials < 1 or self.workers < 1 or self.best_of < 1:
             raise ValueError("trials, workers and best_of must be positive")
         resolve_precision(self.precision)  # a bad name fails here, before any worker starts
@@ -165,7 +166,7 @@ def _closed_loop_trial(config: EvalConfig, task, scene, world, library, generato
     if config.perturb_after is not None:
         perturb = displace_after(config.perturb_after - 1, np.random.default_rng([seed, 99]))
     result = run_closed_loop(world, scene, task.skeleton, task.goal, PlanParams(**config.plan), library, generator,
-                             perturb=perturb, replan=config.closed_loop == "replan")
+                             perturb=perturb, replan=config.closed_loop == "replan", blind=config.closed_loop == "blind")
     last = result.events[-1] if result.events else None
     failed = next((e for e in result.events if not e.success), None)
     return {

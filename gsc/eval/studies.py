@@ -10,7 +10,8 @@ summary; `gsc report` turns the main table into markdown and a plot.
 - `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}, with how
   consistent the chains were with their actions and one failure of each kind drawn.
 - `closed_loop`: the perturbation protocol (an object displaced 5-10 cm after step 2) on
-  hook_reach/1, constrained_packing/2 and rearrangement_push/1, with and without re-planning.
+  hook_reach/1, constrained_packing/2 and rearrangement_push/1, with and without re-planning, and
+  blind (the first plan's rehearsed motions replayed).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "
 GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")
 LOOP_TASKS = ("hook_reach/1", "constrained_packing/2", "rearrangement_push/1")
+LOOP_LABELS = {"replan": "with_replanning", "open": "without_replanning", "blind": "blind"}  # mode -> summary key
 
 
 def main_plan(task: str, plan: dict) -> dict:
@@ -88,11 +90,10 @@ def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
 def run_closed_loop(base: EvalConfig, root: Path, runner=None) -> dict:
     out: dict = {}
     for task in LOOP_TASKS:
-        for mode in ("replan", "open"):
+        for mode, label in LOOP_LABELS.items():
             path = root / "closed_loop" / task.replace("/", "_") / f"{mode}.json"
             config = replace(base, task=task, planner="gsc", closed_loop=mode, perturb_after=2, out=str(path))
-            summary = evaluate(config, runner=runner)["summary"]
-            out.setdefault(task, {})["with_replanning" if mode == "replan" else "without_replanning"] = summary["success"]
+            out.setdefault(task, {})[label] = evaluate(config, runner=runner)["summary"]["success"]
     _write(root / "closed_loop" / "summary.json", out)
     return out
 

@@ -18,6 +18,11 @@ When its `max_replans` are spent, the monitor stops re-planning and the run goes
 it has, open loop, as the baseline would (a false alarm then costs nothing); it stops early only
 when no step of the skeleton can run from where the world is.
 
+Two baselines do not re-plan: *open* loop runs the first plan's actions, each grounded in the
+scene as it is when the step starts (its parameters are relative to the objects it acts on), and
+*blind* replays the motions those actions made in a rehearsal of the plan in the undisturbed world
+(`rehearse`), as a robot that does not look again after planning would.
+
 `observe` (the scene after each step) and `perturb` (applied to the world after a given step, for
 the perturbation protocol) are arguments, so the same loop serves the simulator and hardware.
 """
@@ -132,16 +137,21 @@ def run_closed_loop(
     config: LoopConfig = LoopConfig(),
     perturb: Callable[[TableWorld, Scene, int], Scene] | None = None,
     replan: bool = True,
+    blind: bool = False,
 ) -> LoopResult:
     """Run `skeleton` from `scene` in `world`, re-planning as described above; with `replan=False`
-    the first plan is executed open loop to the end (the baseline)."""
+    the first plan is executed open loop to the end (the baseline), and with `blind` too, by
+    replaying its rehearsed motions."""
+    if blind and replan:
+        raise ValueError("a blind run does not re-plan: pass replan=False with blind=True")
     steps = parse(skeleton)
     result = LoopResult(False, scene)
     current, offset = plan(scene, steps, params, generator, library), 0  # offset: the step the plan starts at
+    scripts = rehearse(world, scene, steps, current.actions) if blind else [None] * len(steps)
     index, executed, monitoring = 0, 0, replan
     while index < len(steps) and executed < config.max_steps:
         step = steps[index]
-        out = PRIMITIVES[step.primitive].execute(world, scene, step.args, current.actions[index - offset])
+        out = PRIMITIVES[step.primitive].execute(world, scene, step.args, current.actions[index - offset], scripts[index])
         executed += 1
         observed = perturb(world, out.scene, index) if perturb is not None else out.scene
         event = LoopEvent(index, step.primitive, out.success, q_of(library, step, scene, observed))
@@ -171,6 +181,17 @@ def run_closed_loop(
     result.goal_failures = P.failing(scene, goal)
     result.success = (index >= len(steps) or result.goal_reached_at is not None) and not result.goal_failures
     return result
+
+
+def rehearse(world: TableWorld, scene: Scene, steps, actions: np.ndarray) -> list:
+    """Each step's motion script as `actions` make it when the plan runs from `scene` with nothing
+    disturbing the world (None for a step whose precondition failed there)."""
+    scripts = []
+    for step, a in zip(steps, actions):
+        out = PRIMITIVES[step.primitive].execute(world, scene, step.args, a)
+        scripts.append(out.script)
+        scene = out.scene
+    return scripts
 
 
 def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05, high: float = 0.10):

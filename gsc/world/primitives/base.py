@@ -123,7 +123,9 @@ class Primitive(ABC):
 
     # --- execution --------------------------------------------------------------------------------
 
-    def execute(self, world: TableWorld, scene: Scene, args, params) -> Outcome:
+    def execute(self, world: TableWorld, scene: Scene, args, params, script: MotionScript | None = None) -> Outcome:
+        """Run the step from `scene` in `world` and judge it. `script`: motions compiled beforehand, run
+        instead of the ones `params` give from `scene` (a blind replay of a rehearsal's)."""
         args = tuple(args)
         reason = self.check_args(SymbolicState.of(scene).kinds, args)
         if reason:
@@ -132,7 +134,7 @@ class Primitive(ABC):
         reason = self.symbolic_check(SymbolicState.of(scene), args) or self.precondition(scene, args)
         if reason:
             return Outcome(False, f"precondition: {reason}", scene)
-        script = self.compile(scene, args, physical)
+        script = self.compile(scene, args, physical) if script is None else script
         world.reset(scene)
         record = world.run(script)
         if self.settles:
