@@ -53,7 +53,7 @@ def test_following_the_constraint_makes_room_for_the_hand():
     x0 = problem.layout.join(states, actions).requires_grad_(True)
     log_h = compile_constraints([ClearPlaces(min_distance=0.03)], lambda x: TableChainView(problem, x))
     before = TableChainView(problem, x0).place_clearance()[0].min().item()
-    optimiser = torch.optim.Adam([x0], lr=0.02)
+    optimiser = torch.optim.Adam([x0], lr=0.1)  # at 0.02 one place stays stuck over the tall blue box (-2.7 cm)
     for _ in range(600):
         optimiser.zero_grad()
         (-log_h(x0).sum()).backward()

@@ -215,3 +215,20 @@ def test_a_hook_grasped_on_the_handle_sits_in_the_hand_where_the_grasp_put_it(wo
         assert out.success, out.reason
         planned = PICK.grasp_pose(scene, "hook", grasp).inverse() * scene.get("hook").pose
         np.testing.assert_allclose(out.scene.grasp.offset.position, planned.position, atol=3e-3)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.8])
+def test_the_modelled_hand_reaches_as_low_as_the_simulated_one(world, yaw):
+    import pybullet as pb
+
+    from gsc.world.poses import top_down
+    from gsc.world.primitives.pick import hand_levels
+    from gsc.world.robot import HAND_LINK
+
+    tool = Pose.make((0.5, 0.1, 0.22), top_down(yaw))
+    world.reset(Scene((at("red_box", 0.3, -0.3),)).replace(tool=tool, joints=None))
+    reached = world.robot.tool_pose()
+    assert np.linalg.norm(np.subtract(reached.position, tool.position)) < 0.002
+    lowest = pb.getAABB(world.robot.body, HAND_LINK, physicsClientId=world.c)[0][2]  # the hand's body, without the fingers
+    (_, body_low, _), _ = hand_levels(reached)
+    assert lowest - 0.005 <= body_low <= lowest + 0.001  # a place next to a tall box hit it when this was 8 mm too high
