@@ -16,6 +16,7 @@ from gsc.planning.feasibility import (HAND_CLEARANCE, clear_picks, clear_places,
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import resting_pose
 from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -146,6 +147,15 @@ def test_refinement_leaves_a_place_that_a_later_push_relies_on(library):
     params = PlanParams(candidates=4, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
     drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
     refined = plan(scene, task.skeleton, replace(params, refine=30), torch.Generator().manual_seed(0), library)
+    np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
+
+
+def test_refinement_of_a_chain_without_places_leaves_it_as_drawn(library):
+    scene = sample_scene(TASKS["hook_reach/1"], 0)  # what a re-plan of hook_reach/1's last step plans: one pick
+    scene = scene.with_pose("yellow_box", resting_pose("box", scene.get("yellow_box").size, 0.5, 0.1, 0.3))
+    params = PlanParams(candidates=3, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
+    drawn = plan(scene, ("pick(yellow_box)",), params, torch.Generator().manual_seed(0), library)
+    refined = plan(scene, ("pick(yellow_box)",), replace(params, refine=20), torch.Generator().manual_seed(0), library)
     np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
 
 

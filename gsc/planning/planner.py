@@ -210,7 +210,10 @@ def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, s
     optimiser = torch.optim.Adam([actions], lr=REFINE_RATE)
     for _ in range(steps):
         optimiser.zero_grad()
-        (-log_h(problem.layout.join(read, actions)).sum()).backward()
+        loss = -log_h(problem.layout.join(read, actions)).sum()
+        if not loss.requires_grad:  # no constraint reads these actions (a chain without places): nothing moves
+            return x0
+        loss.backward()
         actions.grad[:, kept] = 0.0  # Adam's moments stay zero there: those actions do not move
         optimiser.step()
     refined = actions.detach().clamp(-1.0, 1.0)
