@@ -42,8 +42,8 @@ def box_grasp_fits(size, yaw: float, at=(0.0, 0.0)) -> bool:
     come down over it, `PAD_INSET` inside its sides. In the pick data a wider grasp mostly fails,
     and when it holds, the fingers have tipped the box into the hand, where it stays wedged when
     they open to set it down. Off centre, the nearer finger comes down on the box or the pads
-    close beside it: of 120 simulated grasps whose nearer finger had no room, 39 held; of 30 with
-    room, 25."""
+    close beside it: of 120 simulated grasps whose nearer finger, fully open, came down on the box,
+    39 held; of the 30 whose came down beside it, 25, and all 24 of those with the pads 1 cm inside."""
     c, s = math.cos(yaw), math.sin(yaw)
     along = -s * at[0] + c * at[1]  # along the line the fingers close on (the box's y at yaw 0)
     across = c * at[0] + s * at[1]
