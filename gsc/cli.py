@@ -31,11 +31,8 @@ def _world_demo(args: argparse.Namespace) -> int:
 
 def _world_check(args: argparse.Namespace) -> int:
     from gsc.world.check import CheckConfig, run_check
-    from gsc.world.tasks import get as get_task
 
     tasks = None if args.tasks is None else tuple(t.strip() for t in args.tasks.split(",") if t.strip())
-    for name in tasks or ():
-        get_task(name)  # an unknown name fails here, with the known ones listed
     report = run_check(CheckConfig(seeds=args.seeds, oracle_seeds=args.oracle_seeds, seed=args.seed, tasks=tasks,
                                    primitives=tasks is None))
     _write_json(args.json, report)

@@ -29,7 +29,7 @@ from gsc.world.sim import TableWorld, moved
 from gsc.world.skeleton import SkeletonError, validate
 from gsc.world.skill_scenes import VARIANTS, sample_skill_scene
 from gsc.world.layout import SamplingError
-from gsc.world.tasks import TASKS, sample_scene
+from gsc.world.tasks import TASKS, get, sample_scene
 
 SETTLE_S = 0.5
 SETTLE_TOLERANCE = (0.01, np.radians(2.0))
@@ -55,7 +55,7 @@ def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
 
 
 def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dict:
-    tasks = {name: TASKS[name] for name in (TASKS if config.tasks is None else config.tasks)}
+    tasks = {name: get(name) for name in (TASKS if config.tasks is None else config.tasks)}  # an unknown name fails here
     variants = VARIANTS if config.primitives else ()
     bar = tqdm(total=len(variants) * config.seeds + len(tasks) * (config.seeds + config.oracle_seeds),
                desc="world check", file=sys.stderr, disable=not progress)
