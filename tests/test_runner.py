@@ -12,6 +12,7 @@ import functools
 import importlib.util
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -118,6 +119,65 @@ def _pid_then_wait(job):
     directory, i = job
     Path(directory, f"pid_{i}").write_text(str(os.getpid()))
     time.sleep(600)
+
+
+def _children() -> list[int]:
+    """The process ids whose parent is this process, from /proc."""
+    me = str(os.getpid())
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if stat.read_text().split(")")[-1].split()[1] == me:
+                out.append(int(stat.parent.name))
+        except (FileNotFoundError, ProcessLookupError):
+            pass
+    return out
+
+
+def _reap_every_child(within_s: float) -> None:
+    """Waits for every child of this process, SIGKILLing those still running after `within_s`."""
+    deadline = time.monotonic() + within_s
+    while True:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            if time.monotonic() > deadline:
+                for child in _children():
+                    os.kill(child, signal.SIGKILL)
+            time.sleep(0.2)
+
+
+def _kill_a_parent_and_watch(directory: str) -> None:
+    """Run as a process of its own: starts a parent running two local workers, SIGKILLs it once
+    both run, and prints (JSON) how many workers there were and how many outlived it by 30 s.
+
+    It makes itself a child subreaper, so the orphaned workers (and the parent's resource
+    tracker) are handed to it, not to whatever runs the tests, and it reaps every one of them
+    before it exits: a CI harness that waits on any child would otherwise take an orphan's exit
+    status for its own job's."""
+    import ctypes
+
+    if ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) != 0:  # PR_SET_CHILD_SUBREAPER
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_CHILD_SUBREAPER) failed")
+    here = str(Path(__file__).parent)
+    script = (f"import sys; sys.path.insert(0, {here!r}); from test_runner import _pid_then_wait; from gsc.runner import "
+              f"LocalRunner; list(LocalRunner(2).run(_pid_then_wait, [({directory!r}, i) for i in range(2)]))")
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 120
+    while len(list(Path(directory).glob("pid_*"))) < 2 and parent.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    workers = [int(p.read_text()) for p in Path(directory).glob("pid_*")]
+    alive_before = sum(map(_alive, workers))
+    parent.kill()  # SIGKILL: no chance to shut its pool down
+    parent.wait()
+    deadline = time.monotonic() + 30
+    while any(map(_alive, workers)) and time.monotonic() < deadline:  # adopted, they are zombies once they exit
+        time.sleep(0.2)
+    survivors = [w for w in workers if _alive(w)]
+    _reap_every_child(within_s=30)  # the resource tracker ends once the workers' ends of its pipe close
+    print(json.dumps({"workers": len(workers), "alive_before": alive_before, "survivors": len(survivors)}))
 
 
 def _alive(pid: int) -> bool:
@@ -264,26 +324,15 @@ def test_an_error_in_the_work_is_raised_not_retried(runner, tmp_path):
     assert (tmp_path / "attempts_3").read_text() == "x"
 
 
-@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads process states from /proc")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a child subreaper (prctl) and /proc are Linux's")
 def test_local_workers_exit_when_their_parent_is_killed(tmp_path):
-    script = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); from test_runner import _pid_then_wait; "
-              f"from gsc.runner import LocalRunner; list(LocalRunner(2).run(_pid_then_wait, [({str(tmp_path)!r}, i) for i in range(2)]))")
-    parent = subprocess.Popen([sys.executable, "-c", script])
-    try:
-        deadline = time.monotonic() + 120
-        while len(list(tmp_path.glob("pid_*"))) < 2:
-            assert parent.poll() is None and time.monotonic() < deadline, "the workers never started"
-            time.sleep(0.2)
-        workers = [int(p.read_text()) for p in tmp_path.glob("pid_*")]
-        assert all(map(_alive, workers))
-        parent.kill()  # SIGKILL: no chance to shut its pool down
-        parent.wait()
-        deadline = time.monotonic() + 30
-        while any(map(_alive, workers)) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not any(map(_alive, workers)), "a worker outlived its parent"
-    finally:
-        parent.kill()
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); from test_runner import _kill_a_parent_and_watch; "
+            f"_kill_a_parent_and_watch({str(tmp_path)!r})")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    seen = json.loads(done.stdout.strip().splitlines()[-1])
+    assert seen["workers"] == seen["alive_before"] == 2, "the workers never started"
+    assert seen["survivors"] == 0, "a worker outlived its parent"
 
 
 def test_one_local_worker_runs_in_this_process():
