@@ -68,8 +68,9 @@ def test_the_command_line_offers_every_closed_loop_mode():
     from gsc import cli
     from gsc.eval.evaluate import LOOP_MODES
     from gsc.eval.studies import LOOP_LABELS
+    from gsc.planning.closed_loop import MODES
 
-    assert cli.LOOP_MODES == LOOP_MODES == tuple(LOOP_LABELS)
+    assert cli.LOOP_MODES == LOOP_MODES == MODES == tuple(LOOP_LABELS)
     with pytest.raises(ValueError, match="closed_loop is one of replan, open, blind"):
         EvalConfig(task="hook_reach/1", closed_loop="shut")
 

@@ -32,7 +32,7 @@ def test_a_goal_reached_early_ends_the_run_as_a_success(world):
     result = run_closed_loop(*args, torch.Generator().manual_seed(0), perturb=knock_under)
     assert result.success and result.goal_reached_at == 0 and len(result.events) == 1
     assert "the goal already holds: done" in result.events[0].why and not P.failing(result.scene, task.goal)
-    open_loop = run_closed_loop(*args, torch.Generator().manual_seed(0), perturb=knock_under, replan=False)
+    open_loop = run_closed_loop(*args, torch.Generator().manual_seed(0), perturb=knock_under, mode="open")
     assert open_loop.goal_reached_at is None and len(open_loop.events) == 4  # the baseline runs every step
 
 
@@ -105,7 +105,7 @@ def test_a_blind_run_is_the_open_loop_without_grounding_and_does_not_re_plan(wor
     task = TASKS["hook_reach/1"]
     scene = sample_scene(task, 0)
     args = (world, scene, task.skeleton, task.goal, PlanParams(candidates=2, steps=2), untrained_library(), torch.Generator().manual_seed(0))
-    result = run_closed_loop(*args, replan=False, blind=True)
+    result = run_closed_loop(*args, mode="blind")
     assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]
-    with pytest.raises(ValueError, match="does not re-plan"):
-        run_closed_loop(*args, blind=True)
+    with pytest.raises(ValueError, match="mode is one of replan, open, blind, got 'shut'"):
+        run_closed_loop(*args, mode="shut")

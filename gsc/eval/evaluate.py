@@ -34,7 +34,7 @@ from gsc.world.sim import TableWorld
 from gsc.world.tasks import get, sample_scene
 
 PLANNERS = ("gsc", "random_cem", "policy_cem", "oracle")
-LOOP_MODES = ("replan", "open", "blind")  # gsc.planning.closed_loop: re-planning, and its two baselines
+LOOP_MODES = ("replan", "open", "blind")  # gsc.planning.closed_loop.MODES, which comes with the planner
 
 
 @dataclass(frozen=True)
@@ -166,7 +166,7 @@ def _closed_loop_trial(config: EvalConfig, task, scene, world, library, generato
     if config.perturb_after is not None:
         perturb = displace_after(config.perturb_after - 1, np.random.default_rng([seed, 99]))
     result = run_closed_loop(world, scene, task.skeleton, task.goal, PlanParams(**config.plan), library, generator,
-                             perturb=perturb, replan=config.closed_loop == "replan", blind=config.closed_loop == "blind")
+                             perturb=perturb, mode=config.closed_loop)
     last = result.events[-1] if result.events else None
     failed = next((e for e in result.events if not e.success), None)
     return {

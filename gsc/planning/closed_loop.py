@@ -46,6 +46,9 @@ from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, Step, parse, validate
 
 
+MODES = ("replan", "open", "blind")  # re-planning, and the two baselines above
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     q_threshold: float = 0.5
@@ -136,19 +139,18 @@ def run_closed_loop(
     generator: torch.Generator,
     config: LoopConfig = LoopConfig(),
     perturb: Callable[[TableWorld, Scene, int], Scene] | None = None,
-    replan: bool = True,
-    blind: bool = False,
+    mode: str = "replan",
 ) -> LoopResult:
-    """Run `skeleton` from `scene` in `world`, re-planning as described above; with `replan=False`
-    the first plan is executed open loop to the end (the baseline), and with `blind` too, by
-    replaying its rehearsed motions."""
-    if blind and replan:
-        raise ValueError("a blind run does not re-plan: pass replan=False with blind=True")
+    """Run `skeleton` from `scene` in `world`: with `mode` "replan" re-planning as described above,
+    with "open" executing the first plan to the end (the baseline), with "blind" replaying the
+    motions of its rehearsal."""
+    if mode not in MODES:
+        raise ValueError(f"mode is one of {', '.join(MODES)}, got {mode!r}")
     steps = parse(skeleton)
     result = LoopResult(False, scene)
     current, offset = plan(scene, steps, params, generator, library), 0  # offset: the step the plan starts at
-    scripts = rehearse(world, scene, steps, current.actions) if blind else [None] * len(steps)
-    index, executed, monitoring = 0, 0, replan
+    scripts = rehearse(world, scene, steps, current.actions) if mode == "blind" else [None] * len(steps)
+    index, executed, monitoring = 0, 0, mode == "replan"
     while index < len(steps) and executed < config.max_steps:
         step = steps[index]
         out = PRIMITIVES[step.primitive].execute(world, scene, step.args, current.actions[index - offset], scripts[index])
