@@ -33,3 +33,15 @@ def test_counting_model_adds_the_backward_only_when_differentiated():
     assert model.flops == pytest.approx(plain)
     model.eps(x.requires_grad_(True), t, parts)
     assert model.flops == pytest.approx(2 * plain + matmul_flops(cfg, 17, vjp=True) + 2 * matmul_flops(cfg, 8, vjp=True))
+
+
+def test_the_bench_names_the_cpu_it_ran_on():
+    from pathlib import Path
+
+    from gsc.eval.bench_sampler import cpu_model
+
+    name = cpu_model()
+    assert name and "\n" not in name
+    info = Path("/proc/cpuinfo")
+    if info.exists() and "model name" in info.read_text():
+        assert f": {name}" in info.read_text()

@@ -18,13 +18,16 @@ On one 8-link skeleton (constrained_packing/3: pick/place x 4) with 32 candidate
 
 from __future__ import annotations
 
+import platform
+import re
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
 from gsc.models.dit import JOINT, ScoreNet, ScoreNetConfig
-from gsc.models.library import PRECISIONS, SkillLibrary
+from gsc.models.library import PRECISIONS, SkillLibrary, native_bf16
 from gsc.planning.planner import PlanParams, plan
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -90,6 +93,16 @@ def machine_matmul_flops(cfg: ScoreNetConfig, rows: int, dtype: torch.dtype, sec
     return n * flops / (time.perf_counter() - start)
 
 
+def cpu_model() -> str:
+    """The CPU's name as /proc/cpuinfo gives it (else what `platform` knows): the figures above
+    depend on it, bf16's most of all."""
+    try:
+        found = re.search(r"^model name\s*:\s*(.+)$", Path("/proc/cpuinfo").read_text(), re.MULTILINE)
+    except OSError:
+        found = None
+    return found.group(1).strip() if found else platform.processor() or platform.machine()
+
+
 def time_official_structure(cfg: BenchConfig, links: int) -> float:
     """Seconds for a 256-step, one-call-per-link-per-step plan with the official 24-block network."""
     net = ScoreNet(OFFICIAL).eval()
@@ -148,5 +161,5 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
         "cost_k16_over_k8": fast16 / fast,
         "config": {"candidates": cfg.candidates, "links": len(eight), "precision": library.precision,
                    "fast_steps": PlanParams().num_steps, "ancestral_steps": PlanParams(sampler="ancestral").num_steps,
-                   "threads": torch.get_num_threads()},
+                   "threads": torch.get_num_threads(), "cpu": cpu_model(), "native_bf16": native_bf16()},
     }
