@@ -1,6 +1,7 @@
 """Evaluation: a two-trial run for each planner, and the report built from small results files."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -107,3 +108,26 @@ def test_the_main_tables_plan_settings_fill_in_under_the_given_ones():
     assert plan["refine"] == CLEAR["refine"] and plan["constraints"] == CLEAR["constraints"]
     own = {"constraints": [{"kind": "spread_placements", "weight": 1.0}]}
     assert main_plan("constrained_packing/1", own) == own  # a plan with its own constraints is left alone
+
+
+def test_the_constraints_study_runs_each_packing_task_with_each_setting_under_the_given_plan(tmp_path, monkeypatch):
+    from gsc.eval import studies
+
+    seen = []
+
+    def fake_evaluate(config, runner=None):
+        seen.append(config)
+        return {"summary": {"success": len(seen) / 10}}
+
+    monkeypatch.setattr(studies, "evaluate", fake_evaluate)
+    base = EvalConfig(task="hook_reach/1", trials=3, plan={"candidates": 4, "steps": 3})
+    out = studies.run_constraints(base, tmp_path)
+    tasks = ["constrained_packing/1", "constrained_packing/2", "constrained_packing/3"]
+    assert [(c.task, Path(c.out).stem) for c in seen] == [(t, label) for t in tasks for label in studies.CONSTRAINT_PLANS]
+    kinds = {Path(c.out).stem: [k["kind"] for k in c.plan["constraints"]] for c in seen}
+    assert kinds == {"with_guidance": ["spread_placements"], "without_guidance": [], "with_clear_places": ["clear_places"]}
+    clear = next(c.plan for c in seen if Path(c.out).stem == "with_clear_places")
+    assert clear["refine"] == studies.CLEAR["refine"] and clear["alpha"] == 0.0 and clear["candidates"] == 4
+    assert all(c.planner == "gsc" and c.trials == 3 for c in seen)
+    assert json.loads((tmp_path / "constraints" / "summary.json").read_text()) == out
+    assert out["constrained_packing/3"]["with_clear_places"] == 0.9

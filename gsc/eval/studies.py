@@ -6,7 +6,8 @@ summary; `gsc report` turns the main table into markdown and a plot.
 - `main`: every task x planner (GSC, Random CEM, Policy CEM); GSC's drawn places are refined
   towards room for the hand (the clear_places constraint; the paper's packing comparison guides
   with spread placements, which made no difference here: `constraints`).
-- `constraints`: constrained packing 1-3 with and without spread-placements guidance.
+- `constraints`: constrained packing 1-3 with and without spread-placements guidance, and with the
+  main table's clear_places refinement (`CONSTRAINT_PLANS`).
 - `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}, with how
   consistent the chains were with their actions and one failure of each kind drawn.
 - `closed_loop`: the perturbation protocol (an object displaced 5-10 cm after step 2) on
@@ -31,6 +32,9 @@ SPREAD = ({"kind": "spread_placements", "weight": 1.0},)
 # every physical check. On packing, spread guidance, the paper's, made no difference
 # (the constraints study); most failures were hands coming down on a neighbour.
 CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "weight": 100.0},), "rounds": 3}
+# The constraints study's settings, by summary key: the paper's packing comparison (spread
+# placements guiding the sampler, or no constraint), and the constraint the main table plans with.
+CONSTRAINT_PLANS = {"with_guidance": {"constraints": SPREAD}, "without_guidance": {"constraints": ()}, "with_clear_places": CLEAR}
 GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")
 LOOP_TASKS = ("hook_reach/1", "constrained_packing/2", "rearrangement_push/1")
@@ -57,9 +61,9 @@ def run_main(base: EvalConfig, root: Path, tasks=tuple(TASKS), planners=("gsc", 
 def run_constraints(base: EvalConfig, root: Path, runner=None) -> dict:
     out: dict = {}
     for task in ("constrained_packing/1", "constrained_packing/2", "constrained_packing/3"):
-        for label, constraints in (("with_guidance", SPREAD), ("without_guidance", ())):
+        for label, settings in CONSTRAINT_PLANS.items():
             path = root / "constraints" / task.replace("/", "_") / f"{label}.json"
-            config = replace(base, task=task, planner="gsc", plan={**base.plan, "constraints": constraints}, out=str(path))
+            config = replace(base, task=task, planner="gsc", plan={**base.plan, **settings}, out=str(path))
             out.setdefault(task, {})[label] = evaluate(config, runner=runner)["summary"]["success"]
     _write(root / "constraints" / "summary.json", out)
     return out
