@@ -134,6 +134,11 @@ def _children() -> list[int]:
     return out
 
 
+def _written_pids(directory: str) -> list[int]:
+    """The process ids `_pid_then_wait` has written so far (a file just created may still be empty)."""
+    return [int(text) for text in (p.read_text() for p in Path(directory).glob("pid_*")) if text]
+
+
 def _reap_every_child(within_s: float) -> None:
     """Waits for every child of this process, SIGKILLing those still running after `within_s`."""
     deadline = time.monotonic() + within_s
@@ -166,9 +171,8 @@ def _kill_a_parent_and_watch(directory: str) -> None:
               f"LocalRunner; list(LocalRunner(2).run(_pid_then_wait, [({directory!r}, i) for i in range(2)]))")
     parent = subprocess.Popen([sys.executable, "-c", script])
     deadline = time.monotonic() + 120
-    while len(list(Path(directory).glob("pid_*"))) < 2 and parent.poll() is None and time.monotonic() < deadline:
+    while len(workers := _written_pids(directory)) < 2 and parent.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)
-    workers = [int(p.read_text()) for p in Path(directory).glob("pid_*")]
     alive_before = sum(map(_alive, workers))
     parent.kill()  # SIGKILL: no chance to shut its pool down
     parent.wait()
