@@ -121,17 +121,19 @@ def _pid_then_wait(job):
     time.sleep(600)
 
 
+def _stat(pid: int) -> list[str] | None:
+    """A process's /proc stat fields after its name (state, parent id, ...); None once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+
+
 def _children() -> list[int]:
     """The process ids whose parent is this process, from /proc."""
     me = str(os.getpid())
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            if stat.read_text().split(")")[-1].split()[1] == me:
-                out.append(int(stat.parent.name))
-        except (FileNotFoundError, ProcessLookupError):
-            pass
-    return out
+    pids = (int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit())
+    return [pid for pid in pids if (fields := _stat(pid)) is not None and fields[1] == me]
 
 
 def _written_pids(directory: str) -> list[int]:
@@ -185,10 +187,8 @@ def _kill_a_parent_and_watch(directory: str) -> None:
 
 
 def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"  # a zombie has exited
-    except FileNotFoundError:
-        return False
+    fields = _stat(pid)
+    return fields is not None and fields[0] != "Z"  # a zombie has exited
 
 
 def _fail_on_three(job):
