@@ -178,11 +178,12 @@ def test_perm_is_applied_going_in_and_undone_coming_out():
 
 class _Counting:
     def __init__(self, inner):
-        self.inner, self.calls, self.rows = inner, 0, []
+        self.inner, self.calls, self.rows, self.graph_rows = inner, 0, [], 0
 
     def eps(self, x, t, parts):
         self.calls += 1
         self.rows.append(parts.tolist())
+        self.graph_rows += x.shape[0] if x.requires_grad else 0  # rows autograd records
         return self.inner.eps(x, t, parts)
 
 
@@ -198,6 +199,42 @@ def test_one_model_call_per_distinct_model_per_step(gamma, rows_p, rows_q):
     assert len(p.rows[0]) == rows_p * N and len(q.rows[0]) == rows_q * N
     expected_p = {0.5: [JOINT, JOINT, S_OUT, S_IN, S_OUT], 1.0: [JOINT, JOINT, S_OUT, S_OUT], 0.0: [JOINT, JOINT, S_IN]}[gamma]
     assert sorted(set(p.rows[0])) == sorted(set(expected_p))
+
+
+def test_differentiating_the_chain_records_only_the_rows_the_gradient_reaches():
+    """The gradient of anything read off the chain's eps is the whole chain's, however the rows it
+    reaches change between calls; only the rows the last backward pass reached are recorded."""
+    g = torch.Generator().manual_seed(7)
+    gaussians = {key: _link(*_rand_gaussian(W, g).__dict__.values()) for key in "pq"}
+    links = [Link("p"), Link("q"), Link("p"), Link("q")]
+    counting = {key: _Counting(m) for key, m in gaussians.items()}
+    chain = compose_chain(counting, links, S, A)
+    N = 5
+    x = torch.randn(N, chain.layout.dim, generator=g, dtype=torch.float64)
+    t = torch.full((N,), 0.4, dtype=torch.float64)
+
+    def grad(of, node: int) -> torch.Tensor:
+        leaf = x.clone().requires_grad_(True)
+        (out,) = torch.autograd.grad(of(leaf, t)[:, of.layout.state_slice(node)].pow(2).sum(), leaf)
+        return out
+
+    def recorded(node: int) -> tuple[torch.Tensor, int]:
+        before = sum(m.graph_rows for m in counting.values())
+        out = grad(chain, node)
+        return out, sum(m.graph_rows for m in counting.values()) - before
+
+    def exact(node: int) -> torch.Tensor:  # a fresh chain records every row
+        return grad(compose_chain(gaussians, links, S, A), node)
+
+    first, rows_first = recorded(0)
+    again, rows_again = recorded(0)
+    torch.testing.assert_close(first, exact(0))
+    torch.testing.assert_close(again, exact(0))
+    assert rows_first == 10 * N and rows_again == N  # s0: link 1's joint alone writes it
+    moved, _ = recorded(4)  # the last state: a row the last pass did not reach, run again
+    torch.testing.assert_close(moved, exact(4))
+    assert not torch.allclose(moved, torch.zeros_like(moved))
+    assert recorded(4)[1] == N  # link 4's joint, recorded now
 
 
 def test_bad_links_are_refused():

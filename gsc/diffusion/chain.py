@@ -26,11 +26,20 @@ The composed eps is
 i.e. the chain density prod_k q_k / prod_k q_k(s_k)^gamma_k q_{k+1}(s_k)^(1 - gamma_k). gamma_k = 0
 is the forward factorisation q_k(s_{k-1}, a_k, s_k) q_{k+1}(a_{k+1}, s_{k+1} | s_k): s_k is where
 link k takes it (a rollout); gamma_k = 1 is the backward one: s_k is where link k + 1 can start.
-Each call makes exactly one `eps` call per distinct model, over every row that model serves.
+Each call makes one `eps` call per distinct model, over every row that model serves.
+
+Under autograd (constraint guidance differentiates through the chain) the rows whose output the
+differentiated quantity does not read need no backward pass, and a constraint on a few nodes reads
+few of them. So a differentiated call makes up to two calls per model: the rows whose output the
+last backward pass read, recorded for autograd, and the others without a graph. The backward pass
+checks what it meets: a row without a graph that it does reach after all is run again with one
+and differentiated then, so the gradient is always the whole chain's; which rows it reached is
+what the next call records.
 """
 
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -193,27 +202,90 @@ class ChainEps:
         self._rows = _plan_rows(self.layout, self.links)
         self.known = known
         self._takes_known = {k: _accepts_known(m) for k, m in models.items()}
+        self._read = {rows.key: torch.ones(len(rows.parts), dtype=torch.bool) for rows in self._rows}  # by the last backward
 
     def __call__(self, x: Tensor, t: Tensor) -> Tensor:
-        N = x.shape[0]
         out = torch.zeros_like(x)  # (N, D)
-        given = x if self.known is None else self.known.apply(x)  # known dims clean
-        mask = None if self.known is None else self.known.mask.to(x.device).expand(N, -1)  # (N, D)
+        differentiated = torch.is_grad_enabled() and x.requires_grad
         for rows in self._rows:
-            index, coef = rows.index.to(x.device), rows.coef.to(device=x.device, dtype=x.dtype)
-            R, W = index.shape
-            parts = rows.parts.to(x.device).repeat_interleave(N)  # (R N,)
-            model = self.models[rows.key]
-            if mask is not None and self._takes_known[rows.key]:
-                xr = given[:, index].transpose(0, 1).reshape(R * N, W)  # (R N, W), row r * N + n
-                kr = mask[:, index].transpose(0, 1).reshape(R * N, W)
-                e = model.eps(xr, t.repeat(R), parts, known=kr).reshape(R, N, W)
-            else:
-                xr = x[:, index].transpose(0, 1).reshape(R * N, W)
-                e = model.eps(xr, t.repeat(R), parts).reshape(R, N, W)
-            e = torch.where(coef[:, None, :] != 0, e * coef[:, None, :], 0.0)  # (R, N, W)
-            out = out.index_add(1, index.reshape(-1), e.transpose(0, 1).reshape(N, R * W))
+            every = torch.arange(len(rows.parts))
+            if not differentiated:
+                out = self._add(out, rows, every, self._rows_eps(rows, x, every, t))
+                continue
+            read = self._read[rows.key]
+            recorded, unrecorded = every[read], every[~read]
+            if recorded.numel():
+                e = self._rows_eps(rows, x, recorded, t)
+                e.register_hook(_marks_reached(read, recorded))
+                out = self._add(out, rows, recorded, e)
+            if unrecorded.numel():
+                rows_eps = functools.partial(self._rows_eps, rows, t=t)
+                e = _Unrecorded.apply(x, rows_eps, unrecorded, read)
+                out = self._add(out, rows, unrecorded, e)
         return out
+
+    def _rows_eps(self, rows: _ModelRows, x: Tensor, sel: Tensor, t: Tensor) -> Tensor:
+        """The model's eps (R', N, W) on its rows `sel` (R',) of the chain x (N, D)."""
+        N = x.shape[0]
+        index = rows.index[sel].to(x.device)
+        R, W = index.shape
+        parts = rows.parts[sel].to(x.device).repeat_interleave(N)  # (R N,)
+        model = self.models[rows.key]
+        if self.known is not None and self._takes_known[rows.key]:
+            given = self.known.apply(x)  # known dims clean
+            mask = self.known.mask.to(x.device).expand(N, -1)  # (N, D)
+            xr = given[:, index].transpose(0, 1).reshape(R * N, W)  # (R N, W), row r * N + n
+            kr = mask[:, index].transpose(0, 1).reshape(R * N, W)
+            e = model.eps(xr, t.repeat(R), parts, known=kr).reshape(R, N, W)
+        else:
+            xr = x[:, index].transpose(0, 1).reshape(R * N, W)
+            e = model.eps(xr, t.repeat(R), parts).reshape(R, N, W)
+        return e
+
+    @staticmethod
+    def _add(out: Tensor, rows: _ModelRows, sel: Tensor, e: Tensor) -> Tensor:
+        """out (N, D) plus the rows' eps e (R', N, W), weighted, at the chain dims they write."""
+        N, (R, _, W) = out.shape[0], e.shape
+        coef = rows.coef[sel].to(device=out.device, dtype=out.dtype)[:, None, :]  # (R', 1, W)
+        e = torch.where(coef != 0, e * coef, 0.0)
+        return out.index_add(1, rows.index[sel].to(out.device).reshape(-1), e.transpose(0, 1).reshape(N, R * W))
+
+
+def _reached(cot: Tensor) -> Tensor:
+    """Which rows of a cotangent (R', N, W) are not all zero: (R',) bool."""
+    return cot.flatten(1).ne(0).any(1)
+
+
+def _marks_reached(read: Tensor, sel: Tensor):
+    """A gradient hook on recorded rows `sel`: `read` says which of them the backward pass reached."""
+
+    def hook(cot: Tensor) -> None:
+        read[sel] = _reached(cot)
+
+    return hook
+
+
+class _Unrecorded(torch.autograd.Function):
+    """Rows of a chain's eps computed without a graph; a backward pass that reaches some of them
+    runs those again with one and differentiates them, and marks them read."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, rows_eps, sel: Tensor, read: Tensor) -> Tensor:
+        ctx.rows_eps, ctx.sel, ctx.read = rows_eps, sel, read
+        ctx.save_for_backward(x)
+        return rows_eps(x, sel)
+
+    @staticmethod
+    def backward(ctx, cot: Tensor):
+        hit = _reached(cot)
+        if not hit.any():
+            return None, None, None, None  # nothing downstream reads these rows: their gradient is zero
+        (x,) = ctx.saved_tensors
+        ctx.read.index_fill_(0, ctx.sel[hit], True)
+        with torch.enable_grad():
+            leaf = x.detach().requires_grad_(True)
+            (grad,) = torch.autograd.grad(ctx.rows_eps(leaf, ctx.sel[hit]), leaf, cot[hit])
+        return grad, None, None, None
 
 
 def _accepts_known(model) -> bool:
