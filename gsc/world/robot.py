@@ -3,9 +3,19 @@
 Controller (documented choice): every motion is a straight line of the tool point
 (`panda_grasptarget`, 0.105 m beyond the hand) in Cartesian space with a smooth time scaling.
 Every `CONTROL_EVERY` physics steps the pose on the line is turned into joint targets by
-PyBullet's damped least-squares IK seeded with the arm's current joints, and the joint
+PyBullet's damped least-squares IK seeded with the joints commanded last, and the joint
 position motors (with the URDF's force limits and a velocity feed-forward) track them while
 physics is stepped. Nothing is teleported: contact with the table or objects stops the arm.
+
+The IK runs on a copy of the arm in a physics client of its own, so that it can start from the
+last target rather than from where the real arm is: each point of the line is then solved next to
+the one before, and the line becomes one continuous joint path; where that path would turn a joint
+faster than `MAX_JOINT_SPEED`, its stretch of the line is taken more slowly (`TableWorld`). Started
+from the arm's actual joints, which lag behind their targets, the IK let the arm's redundancy swing
+where joints 1 and 3 come into line (joint 2 near zero): in constrained_packing/2 trial 33 joint 1
+turned 1.9 rad during one pick's 36 cm descent, the tool swung 5.6 cm off its line and a finger
+came down on the box it was to grasp. Solved from the last target, the path there is exact but
+asks joint 1 for 5.6 rad/s, which the motors do not follow: the tool still left its line by 4.7 cm.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
 FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 FINGER_FORCE = 40.0
 MAX_WIDTH = 0.08
+MAX_JOINT_SPEED = 1.0  # rad/s: where a move's joint path asks more of a joint, that stretch is taken more slowly
 CONTROL_EVERY = 2
 POSITION_GAIN = 1.0  # PyBullet's position-motor gains; softer gains let the tool lag by centimetres
 VELOCITY_GAIN = 1.0
@@ -48,6 +59,13 @@ class Panda:
         for f in FINGERS:
             pb.changeDynamics(self.body, f, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=client)
         self._target = np.zeros(7)
+        self._solver: Panda | None = None  # the copy of the arm that `ik_path` solves on, made when first asked
+
+    def close(self) -> None:
+        """Disconnect the IK's copy of the arm (the arm itself goes with its world's client)."""
+        if self._solver is not None and pb.isConnected(self._solver.c):
+            pb.disconnect(self._solver.c)
+        self._solver = None
 
     # --- state ------------------------------------------------------------------------------------
 
@@ -80,8 +98,21 @@ class Panda:
 
     # --- control ----------------------------------------------------------------------------------
 
-    def ik(self, pose: Pose) -> np.ndarray:
-        """Joint angles putting the tool at `pose`, seeded with the current joints (clipped to limits)."""
+    def ik_path(self, poses) -> np.ndarray:
+        """Joint angles (len(poses), 7) putting the tool at each pose in turn, each solved from the one
+        before and the first from the joints commanded last (clipped to limits), on the copy of the
+        arm: nothing here moves."""
+        if self._solver is None:
+            self._solver = Panda(pb.connect(pb.DIRECT))
+        q, path = self._target, []
+        for pose in poses:
+            self._solver.reset(q, 0.0)
+            q = self._solver.ik_from_here(pose)
+            path.append(q)
+        return np.array(path).reshape(-1, 7)
+
+    def ik_from_here(self, pose: Pose) -> np.ndarray:
+        """Joint angles putting the tool at `pose`, seeded with this arm's own joints (clipped to limits)."""
         sol = pb.calculateInverseKinematics(
             self.body, TOOL_LINK, list(pose.position), to_pybullet(pose.orientation),
             jointDamping=[0.01] * 9, maxNumIterations=100, residualThreshold=1e-6, physicsClientId=self.c,
@@ -94,7 +125,7 @@ class Panda:
         for seed in (self.joints(), *seeds):
             self.reset(seed, self.width())
             for _ in range(4):
-                self.reset(self.ik(pose), self.width())
+                self.reset(self.ik_from_here(pose), self.width())
             err = self.tool_pose().distance(pose)[0]
             if err < best_err:
                 best, best_err = self.joints(), err

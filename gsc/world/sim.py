@@ -16,7 +16,7 @@ import pybullet as pb
 from gsc.world import objects as O
 from gsc.world.motion import Move, MotionScript
 from gsc.world.poses import Pose, angle_between, from_pybullet, to_pybullet
-from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, Panda
+from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, MAX_JOINT_SPEED, Panda
 from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, WORLD_EXTENT, Grasp, Scene, SceneObject
 
 HZ = 240
@@ -67,6 +67,7 @@ class TableWorld:
         self.steps = 0
 
     def close(self) -> None:
+        self.robot.close()
         if pb.isConnected(self.c):
             pb.disconnect(self.c)
 
@@ -271,13 +272,9 @@ class TableWorld:
         start = self.robot.tool_pose()
         goal = move.pose
         dist, ang = start.distance(goal)
-        duration = max(dist / move.velocity, ang / 2.0, 0.1)
-        ticks = max(1, int(math.ceil(duration * HZ / CONTROL_EVERY)))
         dt = CONTROL_EVERY * DT
         prev = self.robot.target
-        for k in range(1, ticks + 1):
-            s = _smooth(k / ticks)
-            q = self.robot.ik(_interpolate(start, goal, s))
+        for q in self._joint_path(start, goal, max(dist / move.velocity, ang / 2.0, 0.1)):
             self.robot.command(q, (q - prev) / dt)
             prev = q
             self.step(CONTROL_EVERY, record, move.phase)
@@ -291,6 +288,25 @@ class TableWorld:
         err = self.robot.tool_pose().distance(goal)[0]
         if err > tol:
             record.missed.append((move.phase, err))
+
+    def _joint_path(self, start: Pose, goal: Pose, duration: float) -> np.ndarray:
+        """The joint targets, one per control tick, taking the tool along the line from `start` to
+        `goal` in `duration` s with a smooth time scaling, slowed down where that would ask a joint
+        to turn faster than `MAX_JOINT_SPEED` (such a tick's stretch of the line is cut into as many
+        ticks as it takes). Near the shoulder's singularity (joints 1 and 3 in line) a few
+        centimetres of the line can take a radian of joint 1, which the motors do not follow at
+        speed: the tool left its line by 4.7 cm there (tests/test_world_robot.py)."""
+        ticks = max(1, int(math.ceil(duration * HZ / CONTROL_EVERY)))
+        along = np.array([_smooth(k / ticks) for k in range(ticks + 1)])  # how far along the line at each tick
+        limit = MAX_JOINT_SPEED * CONTROL_EVERY * DT  # rad per tick
+        for _ in range(3):
+            path = self.robot.ik_path([_interpolate(start, goal, u) for u in along[1:]])
+            steps = np.abs(np.diff(path, axis=0, prepend=self.robot.target[None])).max(1)  # (ticks,)
+            if steps.max() <= limit:
+                break
+            cuts = np.ceil(steps / limit).astype(int)
+            along = np.concatenate([[0.0]] + [np.linspace(a, b, n + 1)[1:] for a, b, n in zip(along[:-1], along[1:], cuts)])
+        return path
 
     def _grasp(self, record: Record) -> None:
         self.robot.grip(0.0)
