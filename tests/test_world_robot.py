@@ -23,8 +23,8 @@ def test_a_descent_past_the_shoulders_singularity_stays_on_its_line(world):
     finally:
         world.watch(None)
     off_line = max(np.hypot(p[0] - top.position[0], p[1] - top.position[1]) for p, _ in seen)
-    assert off_line < 0.003  # IK seeded with the lagging joints swung the tool 4.7 cm off here, and
-    # solved from the last target but at the line's own pace, 4.5 cm: joint 1 had to turn at 5.6 rad/s
+    assert off_line < 0.003  # IK seeded with the lagging joints swung the tool 4.9 cm off here, and
+    # solved from the last target but at the line's own pace, 4.7 cm: joint 1 had to turn at 5.6 rad/s
     assert max(np.abs(v).max() for _, v in seen) <= MAX_JOINT_SPEED
     assert not record.missed
     assert abs(world.robot.tool_pose().position[2] - 0.0414) < 0.003
