@@ -87,6 +87,43 @@ def test_a_step_q_doubts_but_the_world_shows_done_is_not_redone(world):
     assert nxt == 0  # the hook still on the table: the pick is redone
 
 
+def test_a_pull_q_doubts_is_pulled_again_only_while_its_box_is_out_of_reach(world):
+    from gsc.planning.closed_loop import monitor
+
+    task = TASKS["hook_reach/1"]  # pick(hook), pull(yellow_box, hook), place(hook, table), pick(yellow_box)
+    scene = sample_scene(task, 0)
+    pick = PRIMITIVES["pick"]
+    held = pick.execute(world, scene, ("hook",), pick.heuristic(scene, ("hook",), np.random.default_rng(0))).scene
+    assert held.held == "hook"
+    box = held.get("yellow_box")
+    pulled = held.with_pose("yellow_box", Pose.make((0.55, 0.1, box.pose.position[2]), box.pose.orientation))
+    steps, loop = parse(task.skeleton), LoopConfig(q_threshold=0.5)
+    why, nxt = monitor(steps, 1, 0.2, pulled, pulled, task.goal, loop)
+    assert nxt == 2 and why == "Q = 0.20 after pull(yellow_box, hook)"  # in reach: the run goes on with the hook's place
+    assert monitor(steps, 1, 0.2, held, held, task.goal, loop)[1] == 1  # still beyond the workspace: the pull again
+
+
+def test_a_displacement_never_starts_inside_another_body_nor_off_the_table(world):
+    """Boxes in a tight row at the table's corner, one displaced 5-10 cm at a time: draws that would put
+    it inside a neighbour or over the edge are drawn again, so it moves by what was drawn, stays on the
+    table, and no other box is pushed."""
+    from gsc.planning.closed_loop import displace_after
+
+    scene = sample_scene(TASKS["constrained_packing/2"], 0)
+    boxes = [o.name for o in scene.of_kind("box")]
+    for i, name in enumerate(boxes):
+        o = scene.get(name)
+        scene = scene.with_pose(name, Pose.make((0.84, 0.40 - 0.065 * i, o.pose.position[2]), o.pose.orientation))
+    for seed in range(8):
+        world.reset(scene)
+        start = world.read()
+        after = displace_after(0, np.random.default_rng(seed))(world, start, 0)
+        shifts = {n: float(np.hypot(*np.subtract(after.get(n).pose.position[:2], start.get(n).pose.position[:2]))) for n in boxes}
+        moved = [n for n, d in shifts.items() if d > 0.01]
+        assert len(moved) <= 1 and all(0.045 < shifts[n] < 0.105 for n in moved), shifts
+        assert all(P.upright(after, n) and abs(after.get(n).pose.position[2] - start.get(n).pose.position[2]) < 0.005 for n in boxes)
+
+
 def test_a_blind_replay_misses_a_displaced_box_that_the_open_loop_grounds_its_grasp_on(world):
     scene = sample_scene(TASKS["hook_reach/1"], 0)
     scene = scene.with_pose("yellow_box", resting_pose("box", scene.get("yellow_box").size, 0.5, 0.1, 0.3))  # in the workspace

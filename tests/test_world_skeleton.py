@@ -51,3 +51,14 @@ def test_parse_forms():
         Step("pick", ("hook",)), Step("place", ("hook", "table")), Step("pick", ("hook",)))
     with pytest.raises(SkeletonError, match="step 2"):
         parse(["pick(hook)", "pick hook"])
+
+
+def test_a_box_too_close_to_the_base_is_named_so_not_sent_to_be_pulled_closer(hook_reach):
+    from gsc.world.poses import Pose
+
+    box = hook_reach.get("blue_box")
+    near = hook_reach.with_pose("blue_box", Pose.make((0.36, 0.0, box.pose.position[2]), box.pose.orientation))
+    with pytest.raises(SkeletonError, match="blue_box is too close to the base to pick"):
+        validate(["pick(blue_box)"], near)
+    with pytest.raises(SkeletonError, match=r"yellow_box is out of the workspace \(pull it closer first\)"):
+        validate(["pick(yellow_box)"], near)

@@ -7,7 +7,9 @@ where the plan predicted it. It re-plans
 
 - the rest of the skeleton from the current state, when the step failed (Q below `q_threshold`)
   or the world moved away from the prediction (an object more than `drift` from it: a
-  perturbation);
+  perturbation); a step Q doubts is run again only where the world does not show it done, i.e.
+  where the skeleton's next step cannot run (Q is a learned judge: a second pull of a box already
+  in reach drags it towards the base, where nothing can pick it);
 - from an earlier skill, when the rest of the skeleton is no longer valid from here (a
   precondition was lost, e.g. a box knocked out of reach), or when the last step is done and the
   goal does not hold: the latest step from which the skeleton validates again.
@@ -38,6 +40,7 @@ import torch
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import PlanParams, plan
 from gsc.world import encoding as E
+from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES
@@ -46,6 +49,7 @@ from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, Step, parse, validate
 
 
+PENETRATION = 0.001  # m: a displaced object starting this deep in another body is not a displacement a hand makes
 MODES = ("replan", "open", "blind")  # re-planning, and the two baselines above
 
 
@@ -109,23 +113,22 @@ def monitor(steps, index: int, q: float, observed: Scene, predicted: Scene, goal
     """(why re-plan or None, the step to go on from or None if none can) after step `index`."""
     K = len(steps)
     if q < config.q_threshold:
-        why, nxt = f"Q = {q:.2f} after {steps[index]}", index
-    elif index + 1 == K:
+        # a step Q doubts is redone only where the world does not show it done: the run goes on from
+        # the latest step, the next one at most, from which the rest of the skeleton runs (a pull
+        # that brought its box into reach is not pulled again, a pick that holds nothing is redone)
+        return f"Q = {q:.2f} after {steps[index]}", resume_index(steps, observed, index + 1)
+    if index + 1 == K:
         failing = P.failing(observed, goal)
         if not failing:
             return None, K
         return f"the goal does not hold after the last step ({', '.join(failing)})", resume_index(steps, observed, index)
-    else:
-        why, nxt = drifted(observed, predicted, config.drift), index + 1
+    why, nxt = drifted(observed, predicted, config.drift), index + 1
     if nxt < K:
         try:
             validate(steps[nxt:], observed)
         except SkeletonError as e:
-            # a step Q doubts but whose effect the world shows (the hand holds what it picked) is not
-            # redone: the search for where to go on may start past it
-            latest = nxt + 1 if q < config.q_threshold else nxt
             lost = f"precondition lost ({e})"
-            why, nxt = (f"{why}; {lost}" if why else lost), resume_index(steps, observed, latest)
+            why, nxt = (f"{why}; {lost}" if why else lost), resume_index(steps, observed, nxt)
     return why, nxt
 
 
@@ -196,9 +199,12 @@ def rehearse(world: TableWorld, scene: Scene, steps, actions: np.ndarray) -> lis
     return scripts
 
 
-def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05, high: float = 0.10):
+def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05, high: float = 0.10, tries: int = 20):
     """The perturbation protocol: after step `step_index` (0-based), one object not in the hand is
-    moved 5-10 cm in a random direction along the table and the world settles."""
+    moved 5-10 cm in a random direction along the table and the world settles. A displacement a
+    hand could make: the object stays on the table and does not start inside another body (the
+    held hook, a box); directions and distances are drawn again until one is (`tries` at most,
+    else the world is left as it is)."""
 
     def perturb(world: TableWorld, scene: Scene, index: int) -> Scene:
         if index != step_index:
@@ -207,11 +213,22 @@ def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05,
         if not candidates:
             return scene
         o = candidates[int(rng.integers(len(candidates)))]
-        angle, dist = rng.uniform(0, 2 * np.pi), rng.uniform(low, high)
         x, y, z = o.pose.position
-        moved = scene.with_pose(o.name, Pose.make((x + dist * np.cos(angle), y + dist * np.sin(angle), z), o.pose.orientation))
-        world.reset(moved)
-        world.settle()
+        for _ in range(tries):
+            angle, dist = rng.uniform(0, 2 * np.pi), rng.uniform(low, high)
+            moved = scene.with_pose(o.name, Pose.make((x + dist * np.cos(angle), y + dist * np.sin(angle), z), o.pose.orientation))
+            world.reset(moved)
+            if _over_table(moved.get(o.name)) and not any(o.name in pair[:2] for pair in world.penetrations(PENETRATION)):
+                world.settle()
+                return world.read()
+        world.reset(scene)
         return world.read()
 
     return perturb
+
+
+def _over_table(o) -> bool:
+    """The object's footprint lies over the table top."""
+    corners = P.footprint(o).corners()
+    (x0, x1), (y0, y1) = O.TABLE_X, O.TABLE_Y
+    return bool(np.all((corners[:, 0] > x0) & (corners[:, 0] < x1) & (corners[:, 1] > y0) & (corners[:, 1] < y1)))

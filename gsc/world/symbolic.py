@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.scene import Scene
 
@@ -12,7 +13,8 @@ from gsc.world.scene import Scene
 class SymbolicState:
     kinds: dict[str, str]  # object name -> kind (the table included)
     held: str | None = None
-    beyond: frozenset[str] = frozenset()  # beyond the workspace: cannot be picked
+    beyond: frozenset[str] = frozenset()  # outside the workspace: cannot be picked
+    near: frozenset[str] = frozenset()  # ... of which these are too close to the base, not too far
     under: frozenset[str] = frozenset()  # under a rack: cannot be picked
     support: dict[str, str] = field(default_factory=dict)  # object -> what it rests on
 
@@ -29,6 +31,7 @@ class SymbolicState:
             kinds=kinds,
             held=scene.held,
             beyond=frozenset(o.name for o in scene.objects if not P.inworkspace(scene, o.name)),
+            near=frozenset(o.name for o in scene.objects if o.pose.position[0] < O.WORKSPACE_X_MIN and not P.beyondworkspace(scene, o.name)),
             under=frozenset(o.name for o in scene.objects for r in racks if P.under(scene, o.name, r)),
             support=support,
         )
@@ -46,4 +49,5 @@ class SymbolicState:
         sup = {k: v for k, v in self.support.items() if k != name}
         if support is not None:
             sup[name] = support
-        return replace(self, beyond=toggle(self.beyond, beyond), under=toggle(self.under, under), support=sup)
+        near = self.near if beyond is None else self.near - {name}
+        return replace(self, beyond=toggle(self.beyond, beyond), near=near, under=toggle(self.under, under), support=sup)

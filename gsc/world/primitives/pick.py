@@ -65,6 +65,8 @@ class Pick(Primitive):
         (obj,) = args
         if state.held is not None:
             return f"the hand already holds {state.held}"
+        if obj in state.near:
+            return f"{obj} is too close to the base to pick (the workspace starts at x = {O.WORKSPACE_X_MIN:.2f} m)"
         if obj in state.beyond:
             return f"{obj} is out of the workspace (pull it closer first)"
         if obj in state.under:
