@@ -101,6 +101,8 @@ def test_a_pull_q_doubts_is_pulled_again_only_while_its_box_is_out_of_reach(worl
     why, nxt = monitor(steps, 1, 0.2, pulled, pulled, task.goal, loop)
     assert nxt == 2 and why == "Q = 0.20 after pull(yellow_box, hook)"  # in reach: the run goes on with the hook's place
     assert monitor(steps, 1, 0.2, held, held, task.goal, loop)[1] == 1  # still beyond the workspace: the pull again
+    why, nxt = monitor(steps, 1, 0.9, held, pulled, task.goal, loop)  # pulled, then knocked back out of reach
+    assert nxt == 1 and "precondition lost (step 4: pick(yellow_box): yellow_box is out of the workspace" in why
 
 
 def test_a_displacement_never_starts_inside_another_body_nor_off_the_table(world):

@@ -127,7 +127,7 @@ def monitor(steps, index: int, q: float, observed: Scene, predicted: Scene, goal
         try:
             validate(steps[nxt:], observed)
         except SkeletonError as e:
-            lost = f"precondition lost ({e})"
+            lost = f"precondition lost (step {nxt + e.index + 1}: {e.reason})"  # numbered in the whole skeleton
             why, nxt = (f"{why}; {lost}" if why else lost), resume_index(steps, observed, nxt)
     return why, nxt
 

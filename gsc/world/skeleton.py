@@ -37,7 +37,7 @@ class SkeletonError(ValueError):
     def __init__(self, index: int | None, message: str):
         where = "" if index is None else f"step {index + 1}: "
         super().__init__(where + message)
-        self.index = index
+        self.index, self.reason = index, message
 
 
 def parse(steps) -> Skeleton:
