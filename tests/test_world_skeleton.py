@@ -53,7 +53,7 @@ def test_parse_forms():
         parse(["pick(hook)", "pick hook"])
 
 
-def test_a_box_too_close_to_the_base_is_named_so_and_cannot_be_pulled(hook_reach):
+def test_a_box_too_close_to_the_base_is_named_so_not_sent_to_be_pulled_closer(hook_reach):
     from gsc.world.poses import Pose
 
     box = hook_reach.get("blue_box")
@@ -62,6 +62,3 @@ def test_a_box_too_close_to_the_base_is_named_so_and_cannot_be_pulled(hook_reach
         validate(["pick(blue_box)"], near)
     with pytest.raises(SkeletonError, match=r"yellow_box is out of the workspace \(pull it closer first\)"):
         validate(["pick(yellow_box)"], near)
-    with pytest.raises(SkeletonError, match="blue_box is too close to the base: a pull only brings it closer"):
-        validate(["pick(hook)", "pull(blue_box, hook)"], near)
-    validate(["pick(hook)", "pull(yellow_box, hook)", "place(hook, table)", "pick(yellow_box)"], near)

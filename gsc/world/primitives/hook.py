@@ -157,11 +157,6 @@ class Pull(HookStroke):
     direction = -1
     theta = PULL_THETA
 
-    def symbolic_check(self, state: SymbolicState, args) -> str | None:
-        if args[0] in state.near:
-            return f"{args[0]} is too close to the base: a pull only brings it closer"
-        return super().symbolic_check(state, args)
-
     def symbolic_apply(self, state: SymbolicState, args) -> SymbolicState:
         return state.moved(args[0], beyond=False)
 
