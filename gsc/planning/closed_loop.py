@@ -44,7 +44,7 @@ from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.scene import Scene
+from gsc.world.scene import Scene, SceneObject
 from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, Step, parse, validate
 
@@ -227,7 +227,7 @@ def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05,
     return perturb
 
 
-def _over_table(o) -> bool:
+def _over_table(o: SceneObject) -> bool:
     """The object's footprint lies over the table top."""
     corners = P.footprint(o).corners()
     (x0, x1), (y0, y1) = O.TABLE_X, O.TABLE_Y
