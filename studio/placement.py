@@ -53,11 +53,9 @@ def _point_distance(rect: F.Rect, point) -> float:
 
 def check_footprints(scene: Scene, names) -> None:
     """Refuse objects that hang off the table or stand on the robot's base."""
-    (x0, x1), (y0, y1) = O.TABLE_X, O.TABLE_Y
     for name in names:
         for rect in P.shapes(scene.get(name)):
-            c = rect.corners()
-            if c[:, 0].min() < x0 or c[:, 0].max() > x1 or c[:, 1].min() < y0 or c[:, 1].max() > y1:
+            if not P.over_table(rect):
                 raise PlacementError(f"{name} would hang off the table")
             if _point_distance(rect, (0.0, 0.0)) < O.ROBOT_BASE_RADIUS:
                 raise PlacementError(f"{name} would stand on the robot's base")
@@ -88,7 +86,7 @@ def place(world: TableWorld, scene: Scene, name: str, x: float, y: float, yaw: f
     check_footprints(candidate, moving)
     try:
         world.reset(candidate)
-        hits = [(a, b, d) for a, b, d in world.penetrations(PENETRATION_MARGIN) if a in moving or b in moving]
+        hits = world.penetrations(PENETRATION_MARGIN, involving=moving)
         if hits:
             a, b, d = max(hits, key=lambda h: h[2])
             other = b if a in moving else a

@@ -40,11 +40,10 @@ import torch
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import PlanParams, plan
 from gsc.world import encoding as E
-from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.scene import Scene, SceneObject
+from gsc.world.scene import Scene
 from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, Step, parse, validate
 
@@ -218,7 +217,7 @@ def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05,
             angle, dist = rng.uniform(0, 2 * np.pi), rng.uniform(low, high)
             moved = scene.with_pose(o.name, Pose.make((x + dist * np.cos(angle), y + dist * np.sin(angle), z), o.pose.orientation))
             world.reset(moved)
-            if _over_table(moved.get(o.name)) and not any(o.name in pair[:2] for pair in world.penetrations(PENETRATION)):
+            if P.over_table(P.footprint(moved.get(o.name))) and not world.penetrations(PENETRATION, involving=(o.name,)):
                 world.settle()
                 return world.read()
         world.reset(scene)
@@ -226,9 +225,3 @@ def displace_after(step_index: int, rng: np.random.Generator, low: float = 0.05,
 
     return perturb
 
-
-def _over_table(o: SceneObject) -> bool:
-    """The object's footprint lies over the table top."""
-    corners = P.footprint(o).corners()
-    (x0, x1), (y0, y1) = O.TABLE_X, O.TABLE_Y
-    return bool(np.all((corners[:, 0] > x0) & (corners[:, 0] < x1) & (corners[:, 1] > y0) & (corners[:, 1] < y1)))

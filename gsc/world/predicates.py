@@ -46,6 +46,13 @@ def shapes(o: SceneObject) -> list[F.Rect]:
     return out
 
 
+def over_table(rect: F.Rect) -> bool:
+    """A footprint (or solid part) seen from above lies within the table top."""
+    c = rect.corners()
+    (x0, x1), (y0, y1) = O.TABLE_X, O.TABLE_Y
+    return bool(c[:, 0].min() >= x0 and c[:, 0].max() <= x1 and c[:, 1].min() >= y0 and c[:, 1].max() <= y1)
+
+
 def legs(o: SceneObject) -> list[F.Rect]:
     """A rack's legs seen from above (what a hook and a box pushed in under it can hit)."""
     out = []

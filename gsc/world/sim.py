@@ -340,15 +340,18 @@ class TableWorld:
         self.robot.grip(width)
         self.step(int(0.15 * HZ), record, "release")
 
-    # --- checks used by the studio ----------------------------------------------------------------
+    # --- checks used by the studio and the perturbation protocol -----------------------------------
 
-    def penetrations(self, margin: float = 0.0) -> list[tuple[str, str, float]]:
-        """Pairs of bodies closer than `-margin` (interpenetrating), with the depth in m."""
+    def penetrations(self, margin: float = 0.0, involving=None) -> list[tuple[str, str, float]]:
+        """Pairs of bodies closer than `-margin` (interpenetrating), with the depth in m; with
+        `involving` (object names), only the pairs with one of them in."""
         out = []
         bodies = [(n, b) for n, (_, b) in self._bodies.items()]
         others = bodies + [("robot", self.robot.body), (O.TABLE, self.table)]
         for i, (na, a) in enumerate(bodies):
             for nb, b in others[i + 1 :]:
+                if involving is not None and na not in involving and nb not in involving:
+                    continue
                 pts = pb.getClosestPoints(a, b, distance=0.0, physicsClientId=self.c)
                 depth = min((p[8] for p in pts), default=1.0)
                 if depth < -margin:
