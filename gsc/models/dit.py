@@ -45,7 +45,7 @@ class ScoreNetConfig:
 
 
 def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
-    return x * (1 + scale[:, None]) + shift[:, None]
+    return torch.addcmul(shift[:, None], x, 1 + scale[:, None])  # x (1 + scale) + shift in one pass
 
 
 class TimestepEmbedder(nn.Module):
@@ -90,9 +90,8 @@ class Block(nn.Module):
 
     def forward(self, x: Tensor, c: Tensor) -> Tensor:
         shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)
-        x = x + gate1[:, None] * self.drop(self.attention(modulate(self.norm1(x), shift1, scale1)))
-        x = x + gate2[:, None] * self.drop(self.mlp(modulate(self.norm2(x), shift2, scale2)))
-        return x
+        x = torch.addcmul(x, gate1[:, None], self.drop(self.attention(modulate(self.norm1(x), shift1, scale1))))
+        return torch.addcmul(x, gate2[:, None], self.drop(self.mlp(modulate(self.norm2(x), shift2, scale2))))
 
 
 class FinalLayer(nn.Module):

@@ -160,16 +160,23 @@ def walk(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray):
         yield k, step, before, current, held
 
 
-def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def walks(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> list[list]:
+    """Every candidate's `walk` (actions (N, K, A), states (N, K + 1, rows, F)), as lists: the
+    checks below take it as `walked` so that `candidate_checks` follows each candidate once."""
+    return [list(walk(skeleton, scene, a, s)) for a, s in zip(actions, states)]
+
+
+def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N, places) the least distance (m) from the hand letting go at each of the chain's places, and
     the object it sets down, to anything that reaches up to them (+inf: nothing does; -inf: the hand
     holds nothing to place); actions (N, K, A) normalised, states (N, K + 1, rows, F) canonical:
     where pulls and pushes leave things (the chain's predicted states, or better the rollout of its
-    actions through the dynamics models). `gsc.planning.clearance` is the same in torch."""
+    actions through the dynamics models); `walked`: their `walks`, where already followed.
+    `gsc.planning.clearance` is the same in torch."""
     places = [k for k, step in enumerate(skeleton) if step.primitive == "place"]
     room = np.full((actions.shape[0], len(places)), -np.inf)
-    for n in range(actions.shape[0]):
-        for k, step, _, after, held in walk(skeleton, scene, actions[n], states[n]):
+    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+        for k, step, _, after, held in path:
             if step.primitive != "place" or held is None:
                 continue
             obj, target = step.args
@@ -179,15 +186,15 @@ def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) 
     return room
 
 
-def pick_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def pick_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N, picks) the least distance (m) from the hand coming down to each of the chain's grasps (its
     body and its open fingers, `hand_levels`) to anything else that reaches up to them, the picked
     object and what rests on it aside (+inf: nothing does); arguments as for `place_room`."""
     picks = [k for k, step in enumerate(skeleton) if step.primitive == "pick"]
     room = np.full((actions.shape[0], len(picks)), np.inf)
     pick = PRIMITIVES["pick"]
-    for n in range(actions.shape[0]):
-        for k, step, before, _, _ in walk(skeleton, scene, actions[n], states[n]):
+    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+        for k, step, before, _, _ in path:
             if step.primitive == "pick":
                 obj = step.args[0]
                 grasp = pick.grasp_pose(before, obj, pick.scale(actions[n, k]))
@@ -196,21 +203,21 @@ def pick_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -
     return room
 
 
-def clear_picks(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def clear_picks(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's picks whose hand, coming down, keeps `PICK_CLEARANCE` from
     everything but what it picks (1 for a chain without picks); arguments as for `place_room`."""
-    room = pick_room(skeleton, scene, actions, states)
+    room = pick_room(skeleton, scene, actions, states, walked)
     return (room >= PICK_CLEARANCE).mean(1) if room.shape[1] else np.ones(actions.shape[0])
 
 
-def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def clear_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's places whose hand, letting go, keeps `HAND_CLEARANCE` from
     everything that reaches up to it (1 for a chain without places); arguments as for `place_room`."""
-    room = place_room(skeleton, scene, actions, states)
+    room = place_room(skeleton, scene, actions, states, walked)
     return (room >= HAND_CLEARANCE).mean(1) if room.shape[1] else np.ones(actions.shape[0])
 
 
-def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's places of an object that a later step picks up again which
     set it down inside the workspace, where the pick can reach it (1 for a chain without such
     places); arguments as for `place_room`."""
@@ -219,13 +226,13 @@ def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     if not later:
         return np.ones(actions.shape[0])
     inside = np.zeros(actions.shape[0])
-    for n in range(actions.shape[0]):
-        for k, step, _, after, _ in walk(skeleton[: later[-1] + 1], scene, actions[n], states[n]):
+    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+        for k, step, _, after, _ in path[: later[-1] + 1]:
             inside[n] += k in later and P.inworkspace(after, step.args[0])
     return inside / len(later)
 
 
-def _per_stroke(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, passes) -> np.ndarray:
+def _per_stroke(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, passes, walked: list | None) -> np.ndarray:
     """(N,) the fraction of the chain's pulls and pushes that `passes(prim, physical parameters, step,
     scene before, scene after, held)` (1 for a chain without strokes), following each candidate's
     walk; arguments as for `place_room`."""
@@ -233,15 +240,15 @@ def _per_stroke(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray,
     if not strokes:
         return np.ones(actions.shape[0])
     passed = np.zeros(actions.shape[0])
-    for n in range(actions.shape[0]):
-        for k, step, before, after, held in walk(skeleton, scene, actions[n], states[n]):
+    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+        for k, step, before, after, held in path:
             if step.primitive in STROKES and held is not None:
                 prim = PRIMITIVES[step.primitive]
                 passed[n] += passes(prim, prim.scale(actions[n, k]), step, before, after, held)
     return passed / strokes
 
 
-def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's pulls and pushes whose hook, hand and stroked object keep
     `STROKE_CLEARANCE` from the objects they should leave alone (`HookStroke.clearance`, the
     stroked object carried to where `states` put it; 1 for a chain without strokes); arguments as
@@ -250,10 +257,10 @@ def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarra
         end = after.get(step.args[0]).pose.position
         return prim.clearance(before, step.args, physical, held, end) >= STROKE_CLEARANCE
 
-    return _per_stroke(skeleton, scene, actions, states, clear)
+    return _per_stroke(skeleton, scene, actions, states, clear, walked)
 
 
-def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
+def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's pulls and pushes whose tool, where the hook is set down and
     where the stroke ends, stays `MIN_LOW_REACH` from the base's axis, where the arm can take it
     down to the table (1 for a chain without strokes); arguments as for `place_room`. In
@@ -263,7 +270,7 @@ def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
         tools = prim.tool_poses(before, step.args[0], physical, held)
         return min(np.hypot(*t.position[:2]) for t in tools) >= MIN_LOW_REACH
 
-    return _per_stroke(skeleton, scene, actions, states, in_reach)
+    return _per_stroke(skeleton, scene, actions, states, in_reach, walked)
 
 
 def nodes_before_stroke(skeleton) -> int:
@@ -285,9 +292,10 @@ def candidate_checks(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     if rollout_states is not None:
         checks["rollout_possible"] = physically_possible(rollout_states)
     checks["grasps_fit"] = grasps_fit(skeleton, scene, actions)
+    walked = walks(skeleton, scene, actions, moved)
     for name, check in (("clear_picks", clear_picks), ("clear_places", clear_places), ("clear_strokes", clear_strokes),
                         ("strokes_in_reach", strokes_in_reach), ("reachable_places", reachable_places)):
-        checks[name] = check(skeleton, scene, actions, moved)
+        checks[name] = check(skeleton, scene, actions, moved, walked)
     if rollout_states is not None:
         checks["effects_hold"] = effects_hold(skeleton, scene, rollout_states)
     return {name: np.asarray(v, dtype=float) for name, v in checks.items()}

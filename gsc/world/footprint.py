@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+
+
+_SIGNS = np.array([(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)])  # the corners' order, counter-clockwise
 
 
 @dataclass(frozen=True)
@@ -15,20 +19,30 @@ class Rect:
     yaw: float = 0.0
 
     def axes(self) -> np.ndarray:
+        return self._axes.copy()
+
+    def corners(self) -> np.ndarray:
+        return self._corners.copy()
+
+    # a rectangle is measured many times over (a candidate's checks meet each footprint dozens of
+    # times): its axes and corners are worked out once, and the methods above hand out copies
+
+    @cached_property
+    def _axes(self) -> np.ndarray:
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return np.array([[c, s], [-s, c]])  # rows: the local x and y axes in world coordinates
 
-    def corners(self) -> np.ndarray:
-        ax = self.axes()
+    @cached_property
+    def _corners(self) -> np.ndarray:
+        ax = self._axes
         hx, hy = self.half
-        c = np.asarray(self.center)
-        return np.array([c + sx * hx * ax[0] + sy * hy * ax[1] for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))])
+        return np.asarray(self.center, dtype=float) + _SIGNS[:, :1] * hx * ax[0] + _SIGNS[:, 1:] * hy * ax[1]
 
     def inflate(self, margin: float) -> "Rect":
         return Rect(self.center, (max(self.half[0] + margin, 0.0), max(self.half[1] + margin, 0.0)), self.yaw)
 
     def local(self, point) -> np.ndarray:
-        return self.axes() @ (np.asarray(point, dtype=float) - np.asarray(self.center))
+        return self._axes @ (np.asarray(point, dtype=float) - np.asarray(self.center))
 
     def contains(self, point, margin: float = 0.0) -> bool:
         lx, ly = self.local(point)
@@ -36,7 +50,7 @@ class Rect:
 
     def extent_along(self, direction) -> float:
         """Half the rectangle's width measured along a unit direction (its support function)."""
-        d = self.axes() @ np.asarray(direction, dtype=float)
+        d = self._axes @ np.asarray(direction, dtype=float)
         return abs(d[0]) * self.half[0] + abs(d[1]) * self.half[1]
 
     @property
@@ -46,8 +60,9 @@ class Rect:
 
 def overlap(a: Rect, b: Rect) -> bool:
     """Do the two rectangles share interior points (separating axis test)."""
-    for axis in (*a.axes(), *b.axes()):
-        pa, pb = a.corners() @ axis, b.corners() @ axis
+    ca, cb = a._corners, b._corners
+    for axis in (*a._axes, *b._axes):
+        pa, pb = ca @ axis, cb @ axis
         if pa.max() <= pb.min() + 1e-12 or pb.max() <= pa.min() + 1e-12:
             return False
     return True
@@ -77,7 +92,7 @@ def distance(a: Rect, b: Rect) -> float:
     """
     if overlap(a, b):
         return 0.0
-    ca, cb = a.corners(), b.corners()
+    ca, cb = a._corners, b._corners
     return min(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca))
 
 

@@ -18,8 +18,9 @@ IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
 
 def normalize(q) -> np.ndarray:
     q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q)
-    if not np.isfinite(n) or n < 1e-12:
+    flat = q.ravel()
+    n = math.sqrt(float(flat.dot(flat)))  # np.linalg.norm's own sum, without its overhead (poses are made by the thousand)
+    if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"quaternion {q.tolist()} has no direction")
     q = q / n
     return q if q[0] >= 0 else -q  # one hemisphere: q and -q are the same rotation
@@ -152,8 +153,8 @@ class Pose:
 
     @staticmethod
     def make(position, orientation=IDENTITY) -> "Pose":
-        p = tuple(float(v) for v in np.asarray(position, dtype=float).reshape(3))
-        q = tuple(float(v) for v in normalize(orientation))
+        p = tuple(np.asarray(position, dtype=float).reshape(3).tolist())
+        q = tuple(normalize(orientation).tolist())
         return Pose(p, q)  # type: ignore[arg-type]
 
     @staticmethod
