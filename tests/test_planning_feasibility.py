@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gsc.eval.evaluate import trial_seed
-from gsc.planning.feasibility import (clear_places, clear_strokes, effects_hold, grasps_fit, penetration, physically_possible,
-                                      reachable_places)
+from gsc.planning.feasibility import (candidate_checks, clear_picks, clear_places, clear_strokes, effects_hold, grasps_fit,
+                                      penetration, physically_possible, reachable_places, strokes_in_reach)
 from gsc.planning.feasibility import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
@@ -226,3 +226,19 @@ def test_a_push_that_needs_the_arm_down_next_to_its_base_is_out_of_reach():
         assert (math.hypot(*start.position[:2]) >= MIN_LOW_REACH) == in_reach
         assert strokes_in_reach(skeleton, at, np.array([[grasp, push.unscale(stroke)]]), states)[0] == float(in_reach)
     assert strokes_in_reach(skeleton[:1], scene, np.zeros((1, 1, 4)), states[:, :2])[0] == 1.0  # no stroke: nothing to check
+
+
+def test_checks_of_candidates_followed_once_equal_each_check_following_them_itself():
+    task = TASKS["rearrangement_push/2"]  # picks, places and a push
+    scene, skeleton = sample_scene(task, 0), parse(task.skeleton)
+    rng = np.random.default_rng(0)
+    N, K = 6, len(skeleton)
+    actions = rng.uniform(-1, 1, (N, K, len(PRIMITIVES["pick"].param_names)))
+    start = E.normalize(E.encode(scene))
+    states = np.repeat(start[None, None], K + 1, axis=1).repeat(N, axis=0)
+    states = np.where(np.isnan(states), states, states + rng.normal(0, 0.05, states.shape))
+    checks = candidate_checks(skeleton, scene, actions, states)
+    for name, check in (("clear_picks", clear_picks), ("clear_places", clear_places), ("clear_strokes", clear_strokes),
+                        ("strokes_in_reach", strokes_in_reach), ("reachable_places", reachable_places)):
+        np.testing.assert_array_equal(checks[name], check(skeleton, scene, actions, states), err_msg=name)
+    assert len({tuple(v) for v in checks.values()}) > 1  # the candidates differ, and the checks see it

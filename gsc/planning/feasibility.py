@@ -166,6 +166,10 @@ def walks(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray) -> li
     return [list(walk(skeleton, scene, a, s)) for a, s in zip(actions, states)]
 
 
+def _followed(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None) -> list[list]:
+    return walked if walked is not None else walks(skeleton, scene, actions, states)
+
+
 def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N, places) the least distance (m) from the hand letting go at each of the chain's places, and
     the object it sets down, to anything that reaches up to them (+inf: nothing does; -inf: the hand
@@ -175,7 +179,7 @@ def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, 
     `gsc.planning.clearance` is the same in torch."""
     places = [k for k, step in enumerate(skeleton) if step.primitive == "place"]
     room = np.full((actions.shape[0], len(places)), -np.inf)
-    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+    for n, path in enumerate(_followed(skeleton, scene, actions, states, walked)):
         for k, step, _, after, held in path:
             if step.primitive != "place" or held is None:
                 continue
@@ -193,7 +197,7 @@ def pick_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, w
     picks = [k for k, step in enumerate(skeleton) if step.primitive == "pick"]
     room = np.full((actions.shape[0], len(picks)), np.inf)
     pick = PRIMITIVES["pick"]
-    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+    for n, path in enumerate(_followed(skeleton, scene, actions, states, walked)):
         for k, step, before, _, _ in path:
             if step.primitive == "pick":
                 obj = step.args[0]
@@ -226,7 +230,7 @@ def reachable_places(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     if not later:
         return np.ones(actions.shape[0])
     inside = np.zeros(actions.shape[0])
-    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+    for n, path in enumerate(_followed(skeleton, scene, actions, states, walked)):
         for k, step, _, after, _ in path[: later[-1] + 1]:
             inside[n] += k in later and P.inworkspace(after, step.args[0])
     return inside / len(later)
@@ -240,7 +244,7 @@ def _per_stroke(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray,
     if not strokes:
         return np.ones(actions.shape[0])
     passed = np.zeros(actions.shape[0])
-    for n, path in enumerate(walked if walked is not None else walks(skeleton, scene, actions, states)):
+    for n, path in enumerate(_followed(skeleton, scene, actions, states, walked)):
         for k, step, before, after, held in path:
             if step.primitive in STROKES and held is not None:
                 prim = PRIMITIVES[step.primitive]
