@@ -148,24 +148,3 @@ def test_a_blind_run_is_the_open_loop_without_grounding_and_does_not_re_plan(wor
     assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="mode is one of replan, open, blind, got 'shut'"):
         run_closed_loop(*args, mode="shut")
-
-
-def test_where_no_step_can_run_the_run_goes_on_open_loop(world):
-    scene = sample_scene(TASKS["constrained_packing/2"], 0)
-    skeleton = ("pick(red_box)", "place(red_box, rack)", "pick(yellow_box)", "place(yellow_box, rack)")
-    goal = ("on(red_box, rack)", "on(yellow_box, rack)")
-
-    def too_close(w, after, index):  # after the first step the yellow box is nudged closer to the base than the workspace
-        if index != 0:
-            return after
-        box = after.get("yellow_box")
-        w.reset(after.with_pose("yellow_box", Pose.make((0.37, *box.pose.position[1:]), box.pose.orientation)))
-        w.settle()
-        return w.read()
-
-    result = run_closed_loop(world, scene, skeleton, goal, PlanParams(candidates=2, steps=2), untrained_library(),
-                             torch.Generator().manual_seed(0), LoopConfig(q_threshold=0.0), perturb=too_close)
-    assert "yellow_box is too close to the base" in result.events[0].why
-    assert result.events[0].why.endswith("no step of the skeleton can run from here: going on with the plan, open loop")
-    assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]  # every step, once, as the baseline
-    assert not result.success and "on(yellow_box, rack)" in result.goal_failures  # nothing picked the yellow box

@@ -16,11 +16,9 @@ where the plan predicted it. It re-plans
 
 Before it re-plans it checks the task's goal on the observed scene: a goal that already holds (a
 push's box knocked under the rack before the push) ends the run, a success, with nothing left to do.
-When its `max_replans` are spent, or no step of the skeleton can run from where the world is, the
-monitor stops and the run goes on with the plan it has, open loop, as the baseline would: a false
-alarm then costs nothing, and a run that stopped would be lost while the steps that still run can
-change the world (the open loop won constrained_packing/2's trial 98 of stop 19's study, where the
-re-planning run, stopping, had lost it).
+When its `max_replans` are spent, the monitor stops re-planning and the run goes on with the plan
+it has, open loop, as the baseline would (a false alarm then costs nothing); it stops early only
+when no step of the skeleton can run from where the world is.
 
 Two baselines do not re-plan: *open* loop runs the first plan's actions, each grounded in the
 scene as it is when the step starts (its parameters are relative to the objects it acts on), and
@@ -174,9 +172,11 @@ def run_closed_loop(
         if not P.failing(scene, goal):
             event.why, result.goal_reached_at = why + "; the goal already holds: done", index
             break
-        stuck = "no step of the skeleton can run from here" if nxt is None else "out of re-plans" if result.replans >= config.max_replans else None
-        if stuck:
-            event.why, monitoring, index = f"{why}; {stuck}: going on with the plan, open loop", False, index + 1
+        if nxt is None:
+            event.why = why + "; no step of the skeleton can run from here"
+            break
+        if result.replans >= config.max_replans:
+            event.why, monitoring, index = why + "; out of re-plans: going on with the plan, open loop", False, index + 1
             continue
         result.replans += 1
         event.replan_from, event.why = nxt, why
