@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gsc.eval.evaluate import trial_seed
-from gsc.planning.feasibility import (candidate_checks, clear_picks, clear_places, clear_strokes, effects_hold, grasps_fit,
-                                      penetration, physically_possible, reachable_places, strokes_in_reach)
+from gsc.planning.feasibility import (WALKED_CHECKS, candidate_checks, clear_places, clear_strokes, effects_hold, grasps_fit,
+                                      penetration, physically_possible, reachable_places)
 from gsc.planning.feasibility import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
@@ -238,7 +238,7 @@ def test_checks_of_candidates_followed_once_equal_each_check_following_them_itse
     states = np.repeat(start[None, None], K + 1, axis=1).repeat(N, axis=0)
     states = np.where(np.isnan(states), states, states + rng.normal(0, 0.05, states.shape))
     checks = candidate_checks(skeleton, scene, actions, states)
-    for name, check in (("clear_picks", clear_picks), ("clear_places", clear_places), ("clear_strokes", clear_strokes),
-                        ("strokes_in_reach", strokes_in_reach), ("reachable_places", reachable_places)):
+    assert set(WALKED_CHECKS) <= set(checks)
+    for name, check in WALKED_CHECKS.items():
         np.testing.assert_array_equal(checks[name], check(skeleton, scene, actions, states), err_msg=name)
     assert len({tuple(v) for v in checks.values()}) > 1  # the candidates differ, and the checks see it

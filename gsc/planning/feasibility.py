@@ -277,6 +277,11 @@ def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     return _per_stroke(skeleton, scene, actions, states, in_reach, walked)
 
 
+# the checks that follow each candidate through its skeleton: `candidate_checks` walks the candidates once for all of them
+WALKED_CHECKS = {"clear_picks": clear_picks, "clear_places": clear_places, "clear_strokes": clear_strokes,
+                 "strokes_in_reach": strokes_in_reach, "reachable_places": reachable_places}
+
+
 def nodes_before_stroke(skeleton) -> int:
     """How many leading nodes of the chain come before its first pull or push (all K + 1 without
     one). The chain's states after a stroke are too far from what the actions do (12 cm after
@@ -297,8 +302,7 @@ def candidate_checks(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
         checks["rollout_possible"] = physically_possible(rollout_states)
     checks["grasps_fit"] = grasps_fit(skeleton, scene, actions)
     walked = walks(skeleton, scene, actions, moved)
-    for name, check in (("clear_picks", clear_picks), ("clear_places", clear_places), ("clear_strokes", clear_strokes),
-                        ("strokes_in_reach", strokes_in_reach), ("reachable_places", reachable_places)):
+    for name, check in WALKED_CHECKS.items():
         checks[name] = check(skeleton, scene, actions, moved, walked)
     if rollout_states is not None:
         checks["effects_hold"] = effects_hold(skeleton, scene, rollout_states)
