@@ -8,17 +8,26 @@ from gsc.eval.bench_sampler import CountingModel, matmul_flops
 from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
 
 
+@pytest.mark.parametrize("whole", [0, 3])
 @pytest.mark.parametrize("part, tokens", [(JOINT, 17), (S_IN, 8), (S_OUT, 8)])
-def test_flops_per_row_match_pytorchs_count(part, tokens):
+def test_flops_per_row_match_pytorchs_count(part, tokens, whole):
+    """`whole` rows of s and of s' given clean in every value: the network leaves those tokens out
+    of its last block's output projection and MLP, and the count must say so."""
     cfg = ScoreNetConfig()
     net = ScoreNet(cfg).eval().requires_grad_(False)
     x, t, parts = torch.randn(4, cfg.width, requires_grad=True), torch.rand(4), torch.full((4,), part)
+    known = torch.zeros(4, cfg.width, dtype=torch.bool)
+    S, A, F = cfg.state_dim, cfg.action_dim, cfg.features
+    known[:, : whole * F] = known[:, S + A : S + A + whole * F] = True
+    given = whole * (2 if part == JOINT else 1)
     with FlopCounterMode(display=False) as forward:
-        e = net(x, t, parts)
+        e = net(x, t, parts, known)
     with FlopCounterMode(display=False) as backward:
         torch.autograd.grad(e.square().sum(), x)
-    assert matmul_flops(cfg, tokens) == pytest.approx(forward.get_total_flops() / 4, rel=0.03)
-    assert matmul_flops(cfg, tokens, vjp=True) == pytest.approx(backward.get_total_flops() / 4, rel=0.03)
+    assert matmul_flops(cfg, tokens, given=given) == pytest.approx(forward.get_total_flops() / 4, rel=0.03)
+    assert matmul_flops(cfg, tokens, vjp=True, given=given) == pytest.approx(backward.get_total_flops() / 4, rel=0.03)
+    if whole:  # the skipped work is a real part of the count, not inside its tolerance
+        assert matmul_flops(cfg, tokens, given=given) < 0.95 * matmul_flops(cfg, tokens)
 
 
 def test_counting_model_adds_the_backward_only_when_differentiated():

@@ -157,6 +157,44 @@ def test_marginals_see_only_their_tokens():
     assert torch.allclose(mixed[2, -E.STATE_DIM :], s_out, atol=1e-5) and not torch.allclose(mixed[1, : E.STATE_DIM], s_out)
 
 
+def test_tokens_given_whole_are_left_out_and_change_nothing_else(monkeypatch):
+    """A token whose every value is given clean comes out zero (the loss never reads it, the chain
+    overwrites it); the others come out as when the last block computes every token."""
+    net = ScoreNet(ScoreNetConfig(depth=2)).eval()
+    for p in net.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    cfg = net.cfg
+    S, A, F, R = cfg.state_dim, cfg.action_dim, cfg.features, cfg.rows
+    g = torch.Generator().manual_seed(0)
+    M = 12
+    x, t = torch.randn(M, cfg.width, generator=g), torch.rand(M, generator=g)
+    parts = torch.tensor([JOINT, S_IN, S_OUT] * 4)
+    whole = torch.rand(M, 2 * R + 1, generator=g) < 0.4  # tokens given whole
+    known = torch.cat([whole[:, :R].repeat_interleave(F, 1), whole[:, R : R + 1].repeat_interleave(A, 1),
+                       whole[:, R + 1 :].repeat_interleave(F, 1)], dim=1)
+    known |= torch.rand(M, cfg.width, generator=g) < 0.2  # and values given here and there
+    tokens = net.given(known, M)  # (M, 2R + 1)
+    assert (tokens >= whole).all()
+    with torch.no_grad():
+        v = net(x, t, parts, known)
+        monkeypatch.setattr(ScoreNet, "given", lambda self, known, M: torch.zeros(M, 2 * R + 1, dtype=torch.bool))
+        every = net(x, t, parts, known)
+    given = torch.cat([tokens[:, :R].repeat_interleave(F, 1), tokens[:, R : R + 1].repeat_interleave(A, 1),
+                       tokens[:, R + 1 :].repeat_interleave(F, 1)], dim=1)
+    assert given.any() and (v[given] == 0).all() and not (every[given] == 0).all()
+    assert torch.allclose(v[~given], every[~given], atol=1e-6)
+
+
+def test_a_block_asked_for_some_tokens_gives_what_it_gives_them_in_full():
+    block = ScoreNet(ScoreNetConfig(depth=1)).blocks[0].eval()
+    for p in block.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    x, c = torch.randn(5, 17, 128), torch.randn(5, 128)
+    keep = torch.tensor([0, 3, 16, 20, 50, 84])
+    with torch.no_grad():
+        assert torch.allclose(block(x, c, keep), block(x, c).flatten(0, 1)[keep], atol=1e-6)
+
+
 def test_auroc():
     assert auroc(torch.tensor([0.9, 0.8, 0.2, 0.1]), torch.tensor([1, 1, 0, 0])) == 1.0
     assert auroc(torch.tensor([0.1, 0.2, 0.8, 0.9]), torch.tensor([1, 1, 0, 0])) == 0.0
@@ -173,7 +211,7 @@ def test_attention_is_softmax_attention():
     (grad,) = torch.autograd.grad(out.square().sum(), x)
     M, T, H = x.shape
     q, k, v = block.qkv(x).reshape(M, T, 3, block.heads, H // block.heads).permute(2, 0, 3, 1, 4)
-    ref = block.proj(torch.nn.functional.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(M, T, H))
+    ref = torch.nn.functional.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(M, T, H)
     (ref_grad,) = torch.autograd.grad(ref.square().sum(), x)
     assert torch.allclose(out, ref, atol=1e-5) and torch.allclose(grad, ref_grad, atol=1e-4)
 

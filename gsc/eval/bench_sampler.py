@@ -9,9 +9,9 @@ On one 8-link skeleton (constrained_packing/3: pick/place x 4) with 32 candidate
   machine: a 24-block, 16-head, hidden-128 network, 256 steps, one network call per link per step
   on 32 candidates (a few of its steps are timed and extrapolated to 256), divided by `time_fast_s`;
 - `matmul_fraction`: the fast plan's useful FLOP/s (the network's matrix-multiply FLOPs over the
-  rows it served, each at its own token count: 17 for a joint row, 8 for a marginal; plus those of
-  the vector-Jacobian products constraint guidance takes through the network; over the plan's wall
-  time) divided by this machine's matmul FLOP/s measured now, at the same precision, on matrices of
+  rows it served, each at its own token count: 17 for a joint row, 8 for a marginal, less what the
+  last block skips for tokens given whole; plus those of the vector-Jacobian products constraint
+  guidance takes through the network; over the plan's wall time) divided by this machine's matmul FLOP/s measured now, at the same precision, on matrices of
   the network's own shapes;
 - `fast_over_ancestral_cost`, `cost_k16_over_k8` (the fast plan on 16 links over 8).
 """
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from gsc.models.dit import JOINT, ScoreNet, ScoreNetConfig
+from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
 from gsc.models.library import PRECISIONS, SkillLibrary, native_bf16
 from gsc.planning.planner import PlanParams, plan
 from gsc.world.tasks import TASKS, sample_scene
@@ -43,19 +43,22 @@ class BenchConfig:
     precision: str | None = None  # "fp32" or "bf16": the network's compute precision (default: the library's)
 
 
-def matmul_flops(cfg: ScoreNetConfig, tokens: int, vjp: bool = False) -> float:
+def matmul_flops(cfg: ScoreNetConfig, tokens: int, vjp: bool = False, given: float = 0.0) -> float:
     """Multiply-add FLOPs of one transition of `tokens` tokens (17 for a joint row, 8 for a marginal)
     through the network, attention included; with `vjp`, those of its vector-Jacobian product with
     respect to the input instead (what guidance adds: every linear layer's input gradient, four
-    attention matmuls where the forward has two, nothing through adaLN, which sees only t)."""
+    attention matmuls where the forward has two, nothing through adaLN, which sees only t). `given`
+    of the tokens (a mean over rows may be fractional) have every value given clean: the last block
+    skips their output projection and MLP and the final layer skips them (`ScoreNet._values`)."""
     h, T = cfg.hidden, tokens
     mlp = int(h * cfg.mlp_ratio)
     per_token = 2 * (h * 3 * h + h * h + h * mlp + mlp * h)  # qkv, proj, MLP
     attention = (4 if vjp else 2) * 2 * T * h  # scores and weighted sum (their gradients), per token
     adaln = 0.0 if vjp else 2 * h * 6 * h / T  # one per row, spread over its tokens
     blocks = cfg.depth * T * (per_token + attention + adaln)
-    embed_out = 2 * T * (2 * cfg.features * h + h * cfg.features)
-    return float(blocks + embed_out)
+    skipped = given * 2 * (h * h + h * mlp + mlp * h)  # in the last block
+    embed_out = 2 * T * 2 * cfg.features * h + 2 * (T - given) * h * cfg.features
+    return float(blocks - skipped + embed_out)
 
 
 class CountingModel:
@@ -67,12 +70,17 @@ class CountingModel:
         self.schedule, self.net = model.schedule, model.net
 
     def eps(self, x, t, parts, known=None):
-        cfg = self.net.cfg
-        joint = int((parts == JOINT).sum())
-        rows = {2 * cfg.rows + 1: joint, cfg.rows: x.shape[0] - joint}  # tokens -> rows
-        self.flops += sum(n * matmul_flops(cfg, T) for T, n in rows.items())
-        if torch.is_grad_enabled() and x.requires_grad:
-            self.flops += sum(n * matmul_flops(cfg, T, vjp=True) for T, n in rows.items())
+        cfg, R = self.net.cfg, self.net.cfg.rows
+        given = self.net.given(known, x.shape[0])  # (M, 2R + 1)
+        differentiated = torch.is_grad_enabled() and x.requires_grad
+        for part, tokens in ((JOINT, slice(None)), (S_IN, slice(0, R)), (S_OUT, slice(R + 1, None))):
+            mine = given[parts.cpu() == part, tokens]  # (rows, T)
+            n, T = mine.shape
+            if n:
+                mean_given = float(mine.sum()) / n
+                self.flops += n * matmul_flops(cfg, T, given=mean_given)
+                if differentiated:
+                    self.flops += n * matmul_flops(cfg, T, vjp=True, given=mean_given)
         return self.model.eps(x, t, parts, known)
 
 

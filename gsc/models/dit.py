@@ -7,6 +7,12 @@ Object identity enters as an embedding of the row's place in the skill's object 
 the asked-for part (joint, marginal of s, marginal of s') condition every block through adaLN-Zero.
 A marginal runs on its own tokens only. The network predicts v = alpha eps - sigma x0.
 
+Nothing is predicted for a value given clean: the loss never reads it (its weight is zero) and the
+chain overwrites it. So a token whose values are all given (an empty row, the start state, an object
+no step has moved yet: 58 % of the tokens of an 8-link packing chain) is left out of the last
+block's residual branch after attention and out of the final layer: it still serves as a key and a
+value, and its output is zero.
+
 Sizes follow the paper's table: hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1.
 """
 
@@ -45,7 +51,7 @@ class ScoreNetConfig:
 
 
 def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
-    return torch.addcmul(shift[:, None], x, 1 + scale[:, None])  # x (1 + scale) + shift in one pass
+    return torch.addcmul(shift, x, 1 + scale)  # x (1 + scale) + shift in one pass (shift, scale broadcast to x)
 
 
 class TimestepEmbedder(nn.Module):
@@ -80,18 +86,28 @@ class Block(nn.Module):
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(h, 6 * h))
 
     def attention(self, x: Tensor) -> Tensor:
-        """Softmax attention written out: over 17 tokens two batched matmuls are all it takes, and its
-        backward (constraint guidance differentiates through the network) stays fast in bf16, where
+        """The heads' weighted values (M, T, h), before the output projection. Softmax attention
+        written out: over 17 tokens two batched matmuls are all it takes, and its backward
+        (constraint guidance differentiates through the network) stays fast in bf16, where
         PyTorch's fused CPU kernel is several times slower than the forward."""
         M, T, H = x.shape
         q, k, v = self.qkv(x).reshape(M, T, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4)  # (M, heads, T, d)
         weights = torch.softmax((q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5, dim=-1)  # (M, heads, T, T)
-        return self.proj((weights @ v).transpose(1, 2).reshape(M, T, H))
+        return (weights @ v).transpose(1, 2).reshape(M, T, H)
 
-    def forward(self, x: Tensor, c: Tensor) -> Tensor:
+    def forward(self, x: Tensor, c: Tensor, keep: Tensor | None = None) -> Tensor:
+        """Tokens x (M, T, h) conditioned on c (M, h) -> (M, T, h); with `keep` (flat indices into the
+        M T tokens) only those tokens come out, (len(keep), h), though all of them are attended to."""
         shift1, scale1, gate1, shift2, scale2, gate2 = self.adaLN_modulation(c).chunk(6, dim=-1)
-        x = torch.addcmul(x, gate1[:, None], self.drop(self.attention(modulate(self.norm1(x), shift1, scale1))))
-        return torch.addcmul(x, gate2[:, None], self.drop(self.mlp(modulate(self.norm2(x), shift2, scale2))))
+        mixed = self.attention(modulate(self.norm1(x), shift1[:, None], scale1[:, None]))
+        if keep is None:
+            gate1, shift2, scale2, gate2 = (m[:, None] for m in (gate1, shift2, scale2, gate2))  # over the tokens
+        else:
+            row = keep // x.shape[1]  # each kept token's row
+            x, mixed = x.flatten(0, 1)[keep], mixed.flatten(0, 1)[keep]  # (K, h)
+            gate1, shift2, scale2, gate2 = (m[row] for m in (gate1, shift2, scale2, gate2))
+        x = torch.addcmul(x, gate1, self.drop(self.proj(mixed)))
+        return torch.addcmul(x, gate2, self.drop(self.mlp(modulate(self.norm2(x), shift2, scale2))))
 
 
 class FinalLayer(nn.Module):
@@ -102,9 +118,10 @@ class FinalLayer(nn.Module):
         self.state = nn.Linear(hidden, out_state)
         self.action = nn.Linear(hidden, out_action)
 
-    def modulated(self, x: Tensor, c: Tensor) -> Tensor:
+    def modulated(self, x: Tensor, c: Tensor, row: Tensor) -> Tensor:
+        """Flat tokens x (K, h), each conditioned on c (M, h) at its `row` (K,)."""
         shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
-        return modulate(self.norm(x), shift, scale)
+        return modulate(self.norm(x), shift[row], scale[row])
 
 
 class ScoreNet(nn.Module):
@@ -164,8 +181,16 @@ class ScoreNet(nn.Module):
             dim=1,
         )
 
+    def given(self, known: Tensor | None, M: int) -> Tensor:
+        """Which of the 2R + 1 tokens of each row have every value given clean: (M, 2R + 1) bool."""
+        if known is None:
+            return torch.zeros(M, 2 * self.cfg.rows + 1, dtype=torch.bool)
+        s, a, s2 = self.split(known)
+        return torch.cat([s.all(-1), a.all(-1, keepdim=True), s2.all(-1)], dim=1)
+
     def forward(self, x: Tensor, t: Tensor, parts: Tensor, known: Tensor | None = None) -> Tensor:
-        """x (M, W), t (M,), parts (M,) long, known (M, W) bool or None -> v (M, W).
+        """x (M, W), t (M,), parts (M,) long, known (M, W) bool or None -> v (M, W), zero where known
+        gives a whole token.
 
         Joint rows run on all 17 tokens; marginal rows, of s and of s' together, on their own 8 only
         (the same result as masking the others out of attention, at half the cost).
@@ -173,22 +198,33 @@ class ScoreNet(nn.Module):
         M, R, A = x.shape[0], self.cfg.rows, self.cfg.action_dim
         S = self.cfg.state_dim
         tokens = self.embed(x, known)  # (M, 2R + 1, h)
+        given = self.given(known, M).to(x.device)  # (M, 2R + 1)
         c = self.t_embedder(t) + self.part_embedder(parts)  # (M, h)
         out = x.new_zeros(M, 2 * S + A)
         joint, s_in, s_out = ((parts == part).nonzero().squeeze(-1) for part in (JOINT, S_IN, S_OUT))
         if joint.numel():
-            h = self._transform(tokens[joint], c[joint])  # (J, 2R + 1, h)
-            out[joint] = torch.cat([self.final_layer.state(h[:, :R]).reshape(-1, S), self.final_layer.action(h[:, R]),
-                                    self.final_layer.state(h[:, R + 1 :]).reshape(-1, S)], dim=-1).to(out.dtype)
+            v = self._values(tokens[joint], c[joint], given[joint], action_token=R).to(out.dtype)  # (J, 2R + 1, F)
+            out[joint] = torch.cat([v[:, :R].reshape(-1, S), v[:, R, :A], v[:, R + 1 :].reshape(-1, S)], dim=-1)
         if s_in.numel() or s_out.numel():
-            h = self._transform(torch.cat([tokens[s_in, :R], tokens[s_out, R + 1 :]]), c[torch.cat([s_in, s_out])])
-            v = self.final_layer.state(h).reshape(-1, S).to(out.dtype)  # (I + O, S)
+            v = self._values(torch.cat([tokens[s_in, :R], tokens[s_out, R + 1 :]]), c[torch.cat([s_in, s_out])],
+                             torch.cat([given[s_in, :R], given[s_out, R + 1 :]])).reshape(-1, S).to(out.dtype)  # (I + O, S)
             out[s_in, :S] = v[: s_in.numel()]
             out[s_out, S + A :] = v[s_in.numel() :]
         return out
 
-    def _transform(self, h: Tensor, c: Tensor) -> Tensor:
-        """Tokens (M, T, h) through the blocks and the final modulation, conditioned on c (M, h)."""
-        for block in self.blocks:
+    def _values(self, h: Tensor, c: Tensor, given: Tensor, action_token: int | None = None) -> Tensor:
+        """Tokens h (M, T, h) through the blocks, conditioned on c (M, h), to values (M, T, F): the
+        final layer's state head, its action head at `action_token` (its first A of F), zero at the
+        `given` (M, T) tokens, which the last block leaves out but for attending to them."""
+        M, T = given.shape
+        keep = (~given).flatten().nonzero().squeeze(-1)  # (K,) flat token indices
+        *first, last = self.blocks
+        for block in first:
             h = block(h, c)
-        return self.final_layer.modulated(h, c)
+        h = last(h, c, keep) if keep.numel() < M * T else last(h, c).flatten(0, 1)  # (K, h)
+        h = self.final_layer.modulated(h, c, keep // T)
+        values = h.new_zeros(M * T, self.cfg.features)
+        action = keep % T == action_token if action_token is not None else torch.zeros_like(keep, dtype=torch.bool)
+        values[keep[~action]] = self.final_layer.state(h[~action])
+        values[keep[action], : self.cfg.action_dim] = self.final_layer.action(h[action])
+        return values.reshape(M, T, -1)
