@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -105,5 +106,29 @@ rects = st.builds(F.Rect, st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5)),
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(rects, rects), max_size=40))
-def test_the_pruned_nearest_distance_is_the_smallest_of_all_pairs(pairs):
+def test_the_nearest_distance_is_the_smallest_of_all_pairs(pairs):
     assert F.nearest(pairs) == min((F.distance(a, b) for a, b in pairs), default=math.inf)
+
+
+def _boundary(r: F.Rect, n: int = 200) -> np.ndarray:
+    c = r.corners()
+    u = np.linspace(0.0, 1.0, n)[:, None, None]
+    return (c + u * (np.roll(c, -1, axis=0) - c)).reshape(-1, 2)  # (n 4, 2) points on the four edges
+
+
+@settings(max_examples=100, deadline=None)
+@given(rects, rects)
+def test_rectangle_distance_and_overlap_agree_with_dense_boundary_points(a, b):
+    """Against a reference that knows nothing of separating axes: the closest pair of points on
+    the two boundaries, sampled densely (its spacing bounds the error), and whether a centre lies
+    inside the other rectangle."""
+    pa, pb = _boundary(a), _boundary(b)
+    sampled = np.sqrt(((pa[:, None] - pb[None]) ** 2).sum(-1)).min()
+    spacing = 2 * max(*a.half, *b.half) / 199
+    d = F.distance(a, b)
+    if a.contains(b.center) or b.contains(a.center):
+        assert F.overlap(a, b) and d == 0.0
+    if F.overlap(a, b):  # then the boundaries cross, or one rectangle holds the other
+        assert d == 0.0 and (sampled <= spacing or a.contains(b.center) or b.contains(a.center))
+    else:
+        assert sampled - spacing <= d <= sampled + 1e-9

@@ -58,14 +58,17 @@ class Rect:
         return 4.0 * self.half[0] * self.half[1]
 
 
+def _separated(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> np.ndarray:
+    """Separating axis test of pairs of rectangles, corners (P, 4, 2) and axes (P, 2, 2) each: (P,)
+    True where one of the four axes separates the pair."""
+    axes = np.concatenate([axes_a, axes_b], axis=1)  # (P, 4, 2)
+    pa, pb = np.einsum("pck,pak->pac", ca, axes), np.einsum("pck,pak->pac", cb, axes)  # (P, axes, corners)
+    return ((pa.max(-1) <= pb.min(-1) + 1e-12) | (pb.max(-1) <= pa.min(-1) + 1e-12)).any(-1)
+
+
 def overlap(a: Rect, b: Rect) -> bool:
     """Do the two rectangles share interior points (separating axis test)."""
-    ca, cb = a._corners, b._corners
-    for axis in (*a._axes, *b._axes):
-        pa, pb = ca @ axis, cb @ axis
-        if pa.max() <= pb.min() + 1e-12 or pb.max() <= pa.min() + 1e-12:
-            return False
-    return True
+    return not _separated(a._corners[None], a._axes[None], b._corners[None], b._axes[None])[0]
 
 
 def closer_than(a: Rect, b: Rect, gap: float) -> bool:
@@ -76,13 +79,21 @@ def closer_than(a: Rect, b: Rect, gap: float) -> bool:
     return distance(a, b) < gap
 
 
-def _points_to_polygon(points: np.ndarray, corners: np.ndarray) -> float:
-    """Smallest distance from any of `points` (n, 2) to the boundary of the polygon `corners` (m, 2)."""
+def _points_to_polygon(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Smallest distance from any of `points` (..., n, 2) to the boundary of the polygon `corners`
+    (..., m, 2), for every leading index: (...)."""
     a = corners
-    ab = np.roll(corners, -1, axis=0) - a  # (m, 2) edges
-    ap = points[:, None, :] - a[None, :, :]  # (n, m, 2)
-    t = np.clip(np.einsum("nmk,mk->nm", ap, ab) / np.einsum("mk,mk->m", ab, ab), 0.0, 1.0)
-    return float(np.sqrt(((ap - t[..., None] * ab) ** 2).sum(-1)).min())
+    ab = np.roll(corners, -1, axis=-2) - a  # (..., m, 2) edges
+    ap = points[..., :, None, :] - a[..., None, :, :]  # (..., n, m, 2)
+    t = np.clip(np.einsum("...nmk,...mk->...nm", ap, ab) / np.einsum("...mk,...mk->...m", ab, ab)[..., None, :], 0.0, 1.0)
+    return np.sqrt(((ap - t[..., None] * ab[..., None, :, :]) ** 2).sum(-1)).min((-2, -1))
+
+
+def _distances(pairs) -> np.ndarray:
+    """`distance` of every pair of rectangles, at once: (P,)."""
+    ca, cb = np.array([a._corners for a, _ in pairs]), np.array([b._corners for _, b in pairs])  # (P, 4, 2)
+    apart = _separated(ca, np.array([a._axes for a, _ in pairs]), cb, np.array([b._axes for _, b in pairs]))
+    return np.where(apart, np.minimum(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca)), 0.0)
 
 
 def distance(a: Rect, b: Rect) -> float:
@@ -90,29 +101,13 @@ def distance(a: Rect, b: Rect) -> float:
 
     For disjoint convex polygons the closest pair always has a vertex of one of them.
     """
-    if overlap(a, b):
-        return 0.0
-    ca, cb = a._corners, b._corners
-    return min(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca))
+    return float(_distances([(a, b)])[0])
 
 
 def nearest(pairs) -> float:
-    """The smallest `distance` over pairs of rectangles (inf for none).
-
-    A stroke's sweep makes hundreds of pairs, so they are measured in the order of a lower bound on
-    their distance (the gap between their circumscribed circles), and once that bound passes the
-    nearest distance found the rest cannot come closer and are not measured: the result is the same."""
-    if not pairs:
-        return math.inf
-    centres = np.array([(a.center, b.center) for a, b in pairs], dtype=float)  # (pairs, 2, 2)
-    radii = np.array([(math.hypot(*a.half), math.hypot(*b.half)) for a, b in pairs])
-    bound = np.linalg.norm(centres[:, 0] - centres[:, 1], axis=1) - radii.sum(axis=1)
-    best = math.inf
-    for i in np.argsort(bound, kind="stable"):
-        if bound[i] - 1e-9 >= best:  # this pair and every later one are at least this far apart
-            break
-        best = min(best, distance(*pairs[i]))
-    return best
+    """The smallest `distance` over pairs of rectangles (inf for none): a stroke's sweep makes
+    hundreds of pairs, and they are measured together."""
+    return float(_distances(pairs).min()) if pairs else math.inf
 
 
 def _segments_cross(p, q, a, b) -> bool:
@@ -130,7 +125,7 @@ def segment_distance(p, q, r: Rect) -> float:
     if any(_segments_cross(p, q, c[i], c[(i + 1) % 4]) for i in range(4)):
         return 0.0
     seg = np.array([p, q], dtype=float)
-    return min(_points_to_polygon(seg, c), _points_to_polygon(c, seg))
+    return float(min(_points_to_polygon(seg, c), _points_to_polygon(c, seg)))
 
 
 def ray_hits(origin, through, r: Rect) -> bool:
