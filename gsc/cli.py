@@ -120,7 +120,7 @@ def _models_check(args: argparse.Namespace) -> int:
 
     skills = tuple(args.skills.split(",")) if args.skills else ModelsCheckConfig().skills
     config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models,
-                              precision=args.precision)
+                              precision=args.precision, corrector=args.corrector)
     _write_json(args.json, run_models_check(config))
     return 0
 
@@ -132,6 +132,7 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--skills", default=None, help="comma-separated (default: all four)")
     check.add_argument("--sampler", default="fast", choices=["fast", "ancestral"])
     check.add_argument("--steps", type=int, default=None)
+    check.add_argument("--corrector", type=int, default=0, help="Langevin corrector steps per noise level (default: none, as plans)")
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
     check.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     check.add_argument("--json", default=None)

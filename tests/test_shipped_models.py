@@ -34,15 +34,21 @@ def test_plans_every_task_end_to_end(shipped, world, name):
     assert result.reports and result.reports[0].status in ("succeeded", "failed")
 
 
-def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings():
+def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings(monkeypatch):
     from gsc import cli
+    from gsc.eval import models_check
     from gsc.eval.models_check import ModelsCheckConfig, run_models_check
     from gsc.models.library import PRECISIONS
 
+    asked = []
+    planner = models_check.plan
+    monkeypatch.setattr(models_check, "plan", lambda scene, steps, params, *a: asked.append(params) or planner(scene, steps, params, *a))
+
     assert set(cli.PRECISIONS) == set(PRECISIONS)  # the command line offers exactly the library's precisions
-    config = ModelsCheckConfig(scenes=2, skills=("pick",), steps=2, ranked_of=2, precision="bf16")
+    config = ModelsCheckConfig(scenes=2, skills=("pick",), steps=2, ranked_of=2, precision="bf16", corrector=1)
     report = run_models_check(config, progress=False)
-    assert (report["sampler"], report["steps"], report["precision"], report["scenes"]) == ("fast", 2, "bf16", 2)
+    assert (report["sampler"], report["steps"], report["precision"], report["scenes"], report["corrector"]) == ("fast", 2, "bf16", 2, 1)
+    assert [(q.steps, q.corrector, q.candidates) for q in asked] == [(2, 1, 2)] * 2  # what the planner was asked for
     for key in ("skills", "data_distribution", "ranked_of_2"):
         assert set(report[key]) == {"pick"} and report[key]["pick"] in (0.0, 0.5, 1.0)
 

@@ -33,6 +33,7 @@ class ModelsCheckConfig:
     skills: tuple[str, ...] = SKILLS
     sampler: str = "fast"
     steps: int | None = None
+    corrector: int = 0  # Langevin corrector steps per noise level (PlanParams.corrector)
     ranked_of: int = 8
     models: str | None = None  # checkpoint root (default: the shipped models)
     precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
@@ -42,7 +43,7 @@ def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: 
     library = SkillLibrary.load(config.models, config.skills, config.precision)
     report: dict = {"skills": {}, "data_distribution": {}, f"ranked_of_{config.ranked_of}": {}, "scenes": config.scenes,
                     "sampler": config.sampler, "steps": PlanParams(sampler=config.sampler, steps=config.steps).num_steps,
-                    "precision": library.precision}
+                    "precision": library.precision, "corrector": config.corrector}
     bar = tqdm(total=config.scenes * len(config.skills), desc="models check", file=sys.stderr, disable=not progress)
     with TableWorld() as world:
         for skill in config.skills:
@@ -55,7 +56,7 @@ def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: 
                 ss = sample_skill_scene(str(rng.choice(variants, p=weights / weights.sum())), world, rng)
                 steps = [Step(skill, ss.args)]
                 gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-                params = PlanParams(sampler=config.sampler, steps=config.steps, candidates=config.ranked_of)
+                params = PlanParams(sampler=config.sampler, steps=config.steps, candidates=config.ranked_of, corrector=config.corrector)
                 p = plan(ss.scene, steps, params, gen, library)
                 single = p.candidate_actions[0, 0]  # the first sample, as drawn: no ranking
                 wins["model"] += prim.execute(world, ss.scene, ss.args, single).success
