@@ -164,23 +164,25 @@ def test_tokens_given_whole_are_left_out_and_change_nothing_else(monkeypatch):
     for p in net.parameters():
         torch.nn.init.normal_(p, std=0.1)
     cfg = net.cfg
-    S, A, F, R = cfg.state_dim, cfg.action_dim, cfg.features, cfg.rows
+    A, F, R = cfg.action_dim, cfg.features, cfg.rows
+
+    def values_of(tokens):  # (M, 2R + 1) tokens -> (M, W) their values
+        return torch.cat([tokens[:, :R].repeat_interleave(F, 1), tokens[:, R : R + 1].repeat_interleave(A, 1),
+                          tokens[:, R + 1 :].repeat_interleave(F, 1)], dim=1)
+
     g = torch.Generator().manual_seed(0)
     M = 12
     x, t = torch.randn(M, cfg.width, generator=g), torch.rand(M, generator=g)
     parts = torch.tensor([JOINT, S_IN, S_OUT] * 4)
     whole = torch.rand(M, 2 * R + 1, generator=g) < 0.4  # tokens given whole
-    known = torch.cat([whole[:, :R].repeat_interleave(F, 1), whole[:, R : R + 1].repeat_interleave(A, 1),
-                       whole[:, R + 1 :].repeat_interleave(F, 1)], dim=1)
-    known |= torch.rand(M, cfg.width, generator=g) < 0.2  # and values given here and there
+    known = values_of(whole) | (torch.rand(M, cfg.width, generator=g) < 0.2)  # and values given here and there
     tokens = net.given(known, M)  # (M, 2R + 1)
     assert (tokens >= whole).all()
     with torch.no_grad():
         v = net(x, t, parts, known)
         monkeypatch.setattr(ScoreNet, "given", lambda self, known, M: torch.zeros(M, 2 * R + 1, dtype=torch.bool))
         every = net(x, t, parts, known)
-    given = torch.cat([tokens[:, :R].repeat_interleave(F, 1), tokens[:, R : R + 1].repeat_interleave(A, 1),
-                       tokens[:, R + 1 :].repeat_interleave(F, 1)], dim=1)
+    given = values_of(tokens)
     assert given.any() and (v[given] == 0).all() and not (every[given] == 0).all()
     assert torch.allclose(v[~given], every[~given], atol=1e-6)
 
