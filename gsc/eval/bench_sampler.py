@@ -11,8 +11,8 @@ On one 8-link skeleton (constrained_packing/3: pick/place x 4) with 32 candidate
 - `matmul_fraction`: the fast plan's useful FLOP/s (the network's matrix-multiply FLOPs over the
   rows it served, each at its own token count: 17 for a joint row, 8 for a marginal, less what the
   last block skips for tokens given whole; plus those of the vector-Jacobian products constraint
-  guidance takes through the network; over the plan's wall time) divided by this machine's matmul FLOP/s measured now, at the same precision, on matrices of
-  the network's own shapes;
+  guidance takes through the network; over the plan's wall time) divided by this machine's matmul
+  FLOP/s measured now, at the same precision, on matrices of the network's own shapes;
 - `fast_over_ancestral_cost`, `cost_k16_over_k8` (the fast plan on 16 links over 8).
 """
 
