@@ -89,11 +89,15 @@ def _points_to_polygon(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return np.sqrt(((ap - t[..., None] * ab[..., None, :, :]) ** 2).sum(-1)).min((-2, -1))
 
 
-def _distances(pairs) -> np.ndarray:
-    """`distance` of every pair of rectangles, at once: (P,)."""
-    ca, cb = np.array([a._corners for a, _ in pairs]), np.array([b._corners for _, b in pairs])  # (P, 4, 2)
-    apart = _separated(ca, np.array([a._axes for a, _ in pairs]), cb, np.array([b._axes for _, b in pairs]))
-    return np.where(apart, np.minimum(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca)), 0.0)
+def _distances(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> np.ndarray:
+    """`distance` of pairs of rectangles, corners (P, 4, 2) and axes (P, 2, 2) each, at once: (P,),
+    the points measured against edges only for the pairs the separating axis test finds apart."""
+    out = np.zeros(len(ca))
+    apart = _separated(ca, axes_a, cb, axes_b)
+    if apart.any():
+        a, b = ca[apart], cb[apart]
+        out[apart] = np.minimum(_points_to_polygon(a, b), _points_to_polygon(b, a))
+    return out
 
 
 def distance(a: Rect, b: Rect) -> float:
@@ -101,13 +105,17 @@ def distance(a: Rect, b: Rect) -> float:
 
     For disjoint convex polygons the closest pair always has a vertex of one of them.
     """
-    return float(_distances([(a, b)])[0])
+    return float(_distances(a._corners[None], a._axes[None], b._corners[None], b._axes[None])[0])
 
 
 def nearest(pairs) -> float:
     """The smallest `distance` over pairs of rectangles (inf for none): a stroke's sweep makes
     hundreds of pairs, and they are measured together."""
-    return float(_distances(pairs).min()) if pairs else math.inf
+    if not pairs:
+        return math.inf
+    a, b = zip(*pairs)
+    return float(_distances(np.array([r._corners for r in a]), np.array([r._axes for r in a]),
+                            np.array([r._corners for r in b]), np.array([r._axes for r in b])).min())
 
 
 def _segments_cross(p, q, a, b) -> bool:
