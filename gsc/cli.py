@@ -89,7 +89,7 @@ def _train(args: argparse.Namespace) -> int:
     parts = tuple(args.parts.split(",")) if args.parts else TrainConfig(skill=args.skill).parts
     config = TrainConfig(skill=args.skill, data=args.data, out=args.out, steps=args.steps, batch=args.batch,
                          q_steps=args.q_steps, seed=args.seed, threads=args.threads, successes=args.successes, parts=parts,
-                         init=args.init, **({} if args.lr is None else {"lr": args.lr}))
+                         init=args.init, min_hand_room=args.min_hand_room, **({} if args.lr is None else {"lr": args.lr}))
     _write_json(None, train(config))
     return 0
 
@@ -106,6 +106,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lr", type=float, default=None, help="the score network's peak learning rate (default 5e-4)")
     p.add_argument("--init", default=None, metavar="ROOT",
                    help="fine-tune the score network from the skill's checkpoint under ROOT (e.g. assets/models)")
+    p.add_argument("--min-hand-room", type=float, default=None, metavar="M",
+                   help="place: train the score network on the successes whose hand kept M metres from anything reaching up to it")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--parts", default=None, help="retrain only these of q,dynamics (default: all three models)")
@@ -120,7 +122,7 @@ def _models_check(args: argparse.Namespace) -> int:
 
     skills = tuple(args.skills.split(",")) if args.skills else ModelsCheckConfig().skills
     config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models,
-                              precision=args.precision, corrector=args.corrector)
+                              precision=args.precision, corrector=args.corrector, scene_set=args.scene_set)
     _write_json(args.json, run_models_check(config))
     return 0
 
@@ -133,6 +135,7 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--sampler", default="fast", choices=["fast", "ancestral"])
     check.add_argument("--steps", type=int, default=None)
     check.add_argument("--corrector", type=int, default=0, help="Langevin corrector steps per noise level (default: none, as plans)")
+    check.add_argument("--scene-set", type=int, default=0, help="which held-out scenes (default 0; 1, 2, ...: further disjoint sets)")
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
     check.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     check.add_argument("--json", default=None)

@@ -1,10 +1,16 @@
-"""Data collection: deterministic shards, resumable, prefix datasets, nothing pickled, clear errors."""
+"""Data collection: deterministic shards, resumable, prefix datasets, nothing pickled, clear errors; the scenes and
+the hand's room read back from stored place transitions."""
+
+import json
 
 import numpy as np
 import pytest
 
 from gsc.data.collect import CollectConfig, collect, collect_shard
 from gsc.data.dataset import DatasetError, TransitionDataset, shard_path
+from gsc.models.train import TrainConfig, score_examples, train
+from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
 
 
 @pytest.fixture(scope="module")
@@ -77,3 +83,42 @@ def test_the_dataset_is_the_recorded_prefix_whatever_ran_in_flight(tiny):
         assert TransitionDataset.load(config.out, "pick").digest() == data.digest()
     finally:
         extra.unlink()
+
+
+@pytest.fixture(scope="module")
+def places(tmp_path_factory):
+    out = tmp_path_factory.mktemp("place_data")
+    collect(CollectConfig(skill="place", successes=6, workers=1, out=str(out), seed=1, shard_size=5), progress=False)
+    return out, TransitionDataset.load(out, "place")
+
+
+def test_a_stored_transition_gives_back_its_scene_and_its_hand_room(places):
+    _, places = places
+    place = PRIMITIVES["place"]
+    rooms = places.hand_rooms()
+    assert rooms.shape == (len(places),) and np.all(rooms >= 0.0)
+    for i in range(len(places)):
+        scene = places.scene(i)
+        obj, target = places.args(i)
+        assert scene.held == obj and (target == "table" or target in scene.names)
+        assert np.allclose(E.encode(scene), places.data["state"][i], atol=1e-5, equal_nan=True)
+        assert rooms[i] == place.hand_room(scene, obj, target, places.data["action"][i])
+
+
+def test_the_score_network_learns_from_the_successes_with_room_for_the_hand(places, tiny, tmp_path):
+    root, places = places
+    rooms, ok = places.hand_rooms(), places.data["success"]
+    assert np.array_equal(score_examples(TrainConfig(skill="place"), places), ok)
+    least = float(np.median(rooms[ok]))
+    assert np.array_equal(score_examples(TrainConfig(skill="place", min_hand_room=least), places), ok & (rooms >= least))
+    cfg = TrainConfig(skill="place", data=str(root), out=str(tmp_path), steps=20, batch=8, warmup=5, q_steps=20, q_batch=8,
+                      dynamics_steps=20, eval_every=10, threads=1, min_hand_room=least)
+    train(cfg, progress=False)
+    assert json.loads((cfg.directory / "train_log.json").read_text())["score"]["examples"] == int((ok & (rooms >= least)).sum())
+    card = (cfg.directory / "card.md").read_text()
+    assert f"on the {int((ok & (rooms >= least)).sum())} successes whose hand kept {least} m" in card and "--min-hand-room" in card
+    pick = TransitionDataset.load(tiny[0].out, "pick")
+    with pytest.raises(ValueError, match="place"):
+        score_examples(TrainConfig(skill="pick", min_hand_room=0.01), pick)
+    with pytest.raises(DatasetError, match="place"):
+        pick.hand_rooms()

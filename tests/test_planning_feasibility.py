@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from gsc.eval.evaluate import trial_seed
 from gsc.planning.feasibility import (WALKED_CHECKS, candidate_checks, clear_places, clear_strokes, effects_hold, grasps_fit,
-                                      penetration, physically_possible, reachable_places)
+                                      penetration, physically_possible, place_room, reachable_places)
 from gsc.planning.feasibility import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
@@ -17,7 +17,7 @@ from gsc.world import predicates as P
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.primitives.pick import box_grasp_fits, width_across_fingers
 from gsc.world.robot import MAX_WIDTH
-from gsc.world.scene import resting_pose
+from gsc.world.scene import Grasp, resting_pose
 from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
 
@@ -242,3 +242,22 @@ def test_checks_of_candidates_followed_once_equal_each_check_following_them_itse
     for name, check in WALKED_CHECKS.items():
         np.testing.assert_array_equal(checks[name], check(skeleton, scene, actions, states), err_msg=name)
     assert len({tuple(v) for v in checks.values()}) > 1  # the candidates differ, and the checks see it
+
+
+def test_the_ranking_measures_a_place_the_way_the_place_primitive_does():
+    """`place_room` follows the chain's pick to the place; `Place.hand_room` starts from the scene holding
+    the box: the same hand over the same neighbours, the same room (and none when nothing is held)."""
+    pick, place = PRIMITIVES["pick"], PRIMITIVES["place"]
+    scene = sample_scene(TASKS["constrained_packing/1"], 0)
+    grasp = pick.unscale((0.0, 0.0, 0.0, 0.0))
+    tool = pick.grasp_pose(scene, "red_box", pick.scale(grasp))
+    held = scene.replace(tool=tool, joints=None, grasp=Grasp("red_box", tool.inverse() * scene.get("red_box").pose))
+    skeleton, states = parse(("pick(red_box)", "place(red_box, table)")), np.zeros((1, 3, E.ROWS, E.F))
+    rooms = []
+    for x in np.linspace(0.35, 0.65, 4):
+        for y in np.linspace(-0.4, 0.4, 5):
+            params = place.params_at(scene, "table", x, y, 0.01, 0.0)
+            rooms.append(place.hand_room(held, "red_box", "table", params))
+            assert rooms[-1] == place_room(skeleton, scene, np.array([[grasp, params]]), states)[0, 0]
+    assert min(rooms) == 0.0 and any(0.0 < r < math.inf for r in rooms)  # down on a neighbour, and clear of all
+    assert place.hand_room(scene, "red_box", "table", params) == -math.inf

@@ -1,5 +1,7 @@
 """The shipped checkpoints in assets/models: they load by default, and plan every task end to end."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -47,8 +49,17 @@ def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings(m
     assert set(cli.PRECISIONS) == set(PRECISIONS)  # the command line offers exactly the library's precisions
     config = ModelsCheckConfig(scenes=2, skills=("pick",), steps=2, ranked_of=2, precision="bf16", corrector=1)
     report = run_models_check(config, progress=False)
-    assert (report["sampler"], report["steps"], report["precision"], report["scenes"], report["corrector"]) == ("fast", 2, "bf16", 2, 1)
+    assert (report["sampler"], report["steps"], report["precision"], report["scenes"], report["corrector"], report["scene_set"]) == \
+        ("fast", 2, "bf16", 2, 1, 0)
     assert [(q.steps, q.corrector, q.candidates) for q in asked] == [(2, 1, 2)] * 2  # what the planner was asked for
+    scenes = [[], []]
+    drawn = models_check.sample_skill_scene
+    for k in (0, 1):
+        monkeypatch.setattr(models_check, "sample_skill_scene", lambda *a: scenes[k].append(drawn(*a)) or scenes[k][-1])
+        run_models_check(dataclasses.replace(config, scene_set=k, corrector=0), progress=False)
+    assert len(scenes[0]) == len(scenes[1]) == 2 and scenes[0][0].scene != scenes[1][0].scene  # another set of scenes
+    with pytest.raises(ValueError, match="scene_set"):
+        ModelsCheckConfig(scene_set=-1)
     for key in ("skills", "data_distribution", "ranked_of_2"):
         assert set(report[key]) == {"pick"} and report[key]["pick"] in (0.0, 0.5, 1.0)
 

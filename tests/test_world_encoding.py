@@ -41,6 +41,22 @@ def test_round_trip(bx, by, byaw, hx, hy, hyaw, tx, ty):
     assert math.isclose(back.gripper, scene.gripper, abs_tol=1e-9)
 
 
+@settings(max_examples=40, deadline=None)
+@given(xs, ys, yaws, xs, ys, yaws, st.booleans())
+def test_a_state_alone_gives_back_its_scene(bx, by, byaw, hx, hy, hyaw, holding):
+    """`scene_of` needs no template: kinds and sizes come from the rows, names from `names` or the row."""
+    scene = scene_from(bx, by, byaw, hx, hy, hyaw)
+    if holding:
+        tool = Pose.make((bx, by, 0.15), top_down(0.7))
+        scene = scene.replace(tool=tool, grasp=Grasp("blue_box", tool.inverse() * scene.get("blue_box").pose))
+    back = E.scene_of(E.encode(scene), {2: "blue_box"})
+    assert back.names == ("blue_box", "hook_3", "rack_4") and back.held == scene.held
+    same = E.decode(E.encode(scene), scene, normalized=False)
+    for a, b in zip(same.objects, back.objects):
+        assert (a.kind, a.pose) == (b.kind, b.pose) and np.allclose(a.size, b.size)
+    assert back.tool == same.tool and back.grasp == same.grasp
+
+
 def test_grasp_round_trips_through_the_held_flag():
     scene = scene_from(0.5, 0.0, 0.3, 0.6, -0.2, 0.0)
     box = scene.get("blue_box")

@@ -4,7 +4,8 @@ A shard holds, per transition: `state` and `next_state` (8 x F physical features
 order, NaN for empty rows, see `gsc.world.encoding`), `action` (4 normalised parameters),
 `success`, `perm` (the skill's row order), `args`, `variant`, `reason` (why it failed) and
 `episode`. `skill_state` turns a state into what a skill model sees: rows in the skill's order,
-normalised into [-1, 1].
+normalised into [-1, 1]. Object names other than the arguments are not stored: `scene` rebuilds a
+transition's start from its state, naming bystanders by kind and row.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from gsc.world import encoding as E
+from gsc.world.primitives import PRIMITIVES
+from gsc.world.scene import Scene
 
 MAX_ARGS = 3
 SHARD_GLOB = "shard_*.npz"
@@ -77,6 +80,21 @@ class TransitionDataset:
         for f in ("state", "next_state", "action", "success", "perm"):
             h.update(np.ascontiguousarray(self.data[f]).tobytes())
         return h.hexdigest()[:16]
+
+    def args(self, i: int) -> list[str]:
+        return [str(a) for a in self.data["args"][i] if a]
+
+    def scene(self, i: int) -> Scene:
+        """The scene transition i started from (`encoding.scene_of`, its arguments named)."""
+        perm = self.data["perm"][i]
+        return E.scene_of(self.data["state"][i], {int(perm[1 + j]): a for j, a in enumerate(self.args(i))})
+
+    def hand_rooms(self) -> np.ndarray:
+        """(n,) for place data: each place's room for the hand letting go (`Place.hand_room`, m)."""
+        if self.skill != "place":
+            raise DatasetError(f"hand room is measured for place data, not {self.skill!r}")
+        place = PRIMITIVES["place"]
+        return np.array([place.hand_room(self.scene(i), *self.args(i), self.data["action"][i]) for i in range(len(self))])
 
     def select(self, mask: np.ndarray) -> "TransitionDataset":
         return TransitionDataset(self.skill, {k: v[mask] for k, v in self.data.items()}, self.shards)

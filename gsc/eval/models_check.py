@@ -4,7 +4,9 @@ For each skill, `scenes` held-out scenes are drawn by `skill_scenes` from a rand
 data never used. On each, the skill model samples the action conditioned on the current state
 (a one-step skeleton through the planner, a single candidate: no ranking) and the simulator runs
 it; the data-collection policy (heuristic plus noise, 10% uniform) is run on the same scene for the
-data distribution's rate. `ranked_of` candidates ranked by Q are reported separately.
+data distribution's rate. `ranked_of` candidates ranked by Q are reported separately. `scene_set`
+k > 0 draws another `scenes` held-out scenes, from stream CHECK_STREAM + k (disjoint from the data's
+streams and from the other sets).
 """
 
 from __future__ import annotations
@@ -37,17 +39,22 @@ class ModelsCheckConfig:
     ranked_of: int = 8
     models: str | None = None  # checkpoint root (default: the shipped models)
     precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
+    scene_set: int = 0  # which held-out scenes: random stream CHECK_STREAM + scene_set
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.scene_set, int) and self.scene_set >= 0):
+            raise ValueError(f"scene_set must be a whole number >= 0, got {self.scene_set!r}")
 
 
 def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: bool = True) -> dict:
     library = SkillLibrary.load(config.models, config.skills, config.precision)
     report: dict = {"skills": {}, "data_distribution": {}, f"ranked_of_{config.ranked_of}": {}, "scenes": config.scenes,
                     "sampler": config.sampler, "steps": PlanParams(sampler=config.sampler, steps=config.steps).num_steps,
-                    "precision": library.precision, "corrector": config.corrector}
+                    "precision": library.precision, "corrector": config.corrector, "scene_set": config.scene_set}
     bar = tqdm(total=config.scenes * len(config.skills), desc="models check", file=sys.stderr, disable=not progress)
     with TableWorld() as world:
         for skill in config.skills:
-            rng = np.random.default_rng([CHECK_STREAM, SKILL_IDS[skill]])
+            rng = np.random.default_rng([CHECK_STREAM + config.scene_set, SKILL_IDS[skill]])
             variants = SKILL_VARIANTS[skill]
             weights = np.array([VARIANT_WEIGHTS[v] for v in variants])
             prim = PRIMITIVES[skill]

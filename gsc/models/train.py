@@ -59,6 +59,7 @@ class TrainConfig:
     parts: tuple[str, ...] = ("q", "dynamics", "score")  # which of the skill's models to train
     eval_every: int = 500
     init: str | None = None  # checkpoint root: fine-tune the skill's score network from it
+    min_hand_room: float | None = None  # place only: the score network learns from successes whose hand kept this far (m)
 
     @property
     def directory(self) -> Path:
@@ -72,6 +73,18 @@ def _tensor(a: np.ndarray) -> torch.Tensor:
 def split(data: TransitionDataset) -> tuple[np.ndarray, np.ndarray]:
     held = (data.data["episode"] % 10) >= int(10 * (1 - HELD_OUT))
     return ~held, held
+
+
+def score_examples(cfg: TrainConfig, data: TransitionDataset) -> np.ndarray:
+    """Which transitions the score network learns from: the successes, and with `min_hand_room`
+    (place only) those whose hand letting go kept at least that far from anything reaching up to it
+    (`Place.hand_room`), so that its samples do not imitate the lucky ones that brushed a neighbour."""
+    ok = data.data["success"].astype(bool)
+    if cfg.min_hand_room is None:
+        return ok
+    if cfg.skill != "place":
+        raise ValueError(f"min_hand_room filters place data, not {cfg.skill!r}")
+    return ok & (data.hand_rooms() >= cfg.min_hand_room)
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -98,12 +111,12 @@ def _batch_loss(net, schedule, s, a, s2, moves, gen, cfg_net: ScoreNetConfig):
 
 def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True, snapshot=None,
                 net: ScoreNet | None = None) -> tuple[ScoreNet, dict]:
-    """Train `net` (default: `starting_net(cfg)`) on the successes; `snapshot(ema, step, history)`
+    """Train `net` (default: `starting_net(cfg)`) on `score_examples`; `snapshot(ema, step, history)`
     is called at every evaluation point."""
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     train_idx, held_idx = split(data)
-    ok = data.data["success"]
+    ok = score_examples(cfg, data)
     s_all, s2_all = (torch.as_tensor(v) for v in data.skill_states())
     a_all = _tensor(data.data["action"])
     tr = torch.as_tensor(np.flatnonzero(train_idx & ok))
@@ -114,7 +127,7 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
     ema = copy.deepcopy(net).eval()
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=0.0)
     schedule = CosineSchedule()
-    history = {"step": [], "train": [], "held_out": []}
+    history = {"examples": int(ok.sum()), "step": [], "train": [], "held_out": []}
     running = []
     bar = tqdm(range(cfg.steps), desc=f"train {cfg.skill} score net", file=sys.stderr, disable=not progress)
     for step in bar:
@@ -328,6 +341,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     plot_losses(out / "loss.png", cfg.skill, score_hist, q_hist)
     (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist, "dynamics": dyn_hist}, indent=1) + "\n")
     report = {"skill": cfg.skill, "data": summary, "data_hash": data.digest(), "score_seconds": score_seconds,
+              "score_examples": score_hist["examples"],
               "q_seconds": q_seconds, "score_final_train": score_hist["train"][-1], "score_final_held_out": score_hist["held_out"][-1],
               "dynamics_held_out_mse": dyn_hist["held_out"][-1], **q_metrics, **started}
     write_card(out / "card.md", cfg, report)
@@ -362,13 +376,16 @@ def write_card(path: Path, cfg: TrainConfig, r: dict) -> None:
     variants = ", ".join(f"{k}: {v}" for k, v in d["variants"].items())
     init = r.get("init")
     start = f" fine-tuned from `{init['root']}` (a network of {init['steps']} steps)," if init else ""
-    options = {"--lr": cfg.lr if cfg.lr != TrainConfig.lr else None, "--successes": cfg.successes, "--init": init and init["root"]}
+    options = {"--lr": cfg.lr if cfg.lr != TrainConfig.lr else None, "--successes": cfg.successes, "--init": init and init["root"],
+               "--min-hand-room": cfg.min_hand_room}
+    examples = (f" on the {r['score_examples']} successes whose hand kept {cfg.min_hand_room} m from anything reaching up to it,"
+                if cfg.min_hand_room is not None else "")
     made_by = "".join(f" {k} {v}" for k, v in options.items() if v is not None)
     path.write_text(f"""# {cfg.skill} skill model
 
 - Data: {d['transitions']} transitions ({d['successes']} successes, {d['transitions'] - d['successes']} failures) in {d['shards']} shards, hash `{r['data_hash']}`; variants {variants}.
 - Held out: episodes with number % 10 == 9 ({r['held_out_transitions']} transitions).
-- Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}):{start} {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
+- Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}):{start}{examples} {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
 - Dynamics s' = f(s, a) for the CEM baselines (MLP, all transitions): {cfg.dynamics_steps} steps, held-out MSE {r['dynamics_held_out_mse']:.5f}.
 - Q(s, s') (MLP over s, s', s' - s): {cfg.q_steps} steps of batch {cfg.q_batch} in {r['q_seconds'] / 60:.1f} min. Held-out accuracy {r['held_out_accuracy']:.3f}, AUROC {r['held_out_auroc']:.3f} (successes are {r['held_out_success_fraction']:.2f} of the held-out set).
 - Most common failures in the data:

@@ -56,6 +56,7 @@ from gsc.world import predicates as P
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.primitives.pick import box_grasp_fits, hand_levels
+from gsc.world.primitives.place import hand_room
 from gsc.world.robot import MIN_LOW_REACH
 from gsc.world.scene import Scene, SceneObject
 
@@ -183,10 +184,7 @@ def place_room(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, 
         for k, step, _, after, held in path:
             if step.primitive != "place" or held is None:
                 continue
-            obj, target = step.args
-            placed = after.get(obj)
-            levels = hand_levels(placed.pose * held.inverse()) + [(r, P.bottom_z(placed), np.inf) for r in P.shapes(placed)]
-            room[n, places.index(k)] = P.nearest(levels, [o for o in after.objects if o.name not in (obj, target)])
+            room[n, places.index(k)] = hand_room(after, *step.args, held)
     return room
 
 

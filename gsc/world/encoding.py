@@ -151,6 +151,22 @@ def decode(state: np.ndarray, template: Scene, normalized: bool = True) -> Scene
     return Scene(tuple(objs), tool, None, gripper, grasp)
 
 
+def scene_of(state: np.ndarray, names: dict[int, str] | None = None) -> Scene:
+    """The Scene a physical canonical-order state describes on its own: each object's kind and size
+    from its row's static features, poses and what is held as `decode` reads them. Rows in `names`
+    (row index -> name) get those names, the others their kind and row ("box_3")."""
+    names = names or {}
+    template = []
+    for r in range(2, ROWS):
+        row = np.asarray(state[r], dtype=float)
+        if np.isnan(row).all():
+            break
+        kind = max(O.MOVABLE_KINDS, key=lambda k: row[KIND_FEATURE[k]])
+        size = O.fixed_size(kind) or tuple(float(v) for v in row[7:10])
+        template.append(SceneObject(names.get(r, f"{kind}_{r}"), kind, tuple(size), Pose()))
+    return decode(state, Scene(tuple(template)), normalized=False)
+
+
 def _unit_up(xy) -> np.ndarray:
     x, y = float(xy[0]), float(xy[1])
     n2 = x * x + y * y

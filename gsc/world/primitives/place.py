@@ -19,6 +19,7 @@ from gsc.world import predicates as P
 from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose, from_yaw
 from gsc.world.primitives.base import Primitive, at_height, travel
+from gsc.world.primitives.pick import hand_levels
 from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import Scene
 from gsc.world.sim import Record
@@ -138,6 +139,13 @@ class Place(Primitive):
         yaw = (pose.yaw - frame.yaw + turn / 2.0) % turn - turn / 2.0
         return self.params_at(scene, target, float(x), float(y), z, yaw)
 
+    def hand_room(self, scene: Scene, obj: str, target: str, params: np.ndarray) -> float:
+        """`hand_room` of this place of the object held in `scene` (-inf: it holds nothing)."""
+        if scene.grasp is None or scene.grasp.obj != obj:
+            return -math.inf
+        after = scene.with_pose(obj, self.object_pose(scene, obj, target, self.scale(params)))
+        return hand_room(after, obj, target, scene.grasp.offset)
+
     def room(self, scene: Scene, obj: str, target: str, params: np.ndarray) -> float:
         """How much room the placed object has: its smallest distance to another object minus the gap it needs."""
         pose = self.object_pose(scene, obj, target, self.scale(params))
@@ -150,3 +158,12 @@ class Place(Primitive):
             gap = 0.10 if {"rack", "hook"} & {other.kind, here.kind} else 0.04
             worst = min(worst, P.clearance(here, other) - gap)
         return worst
+
+
+def hand_room(after: Scene, obj: str, target: str, held: Pose) -> float:
+    """The least distance (m) from the hand letting go of `obj` where `after` has it (`held`: the
+    object's pose in the tool frame) and from the object itself, seen from above, to anything but
+    the target that reaches up to them (+inf: nothing does)."""
+    placed = after.get(obj)
+    levels = hand_levels(placed.pose * held.inverse()) + [(r, P.bottom_z(placed), math.inf) for r in P.shapes(placed)]
+    return P.nearest(levels, [o for o in after.objects if o.name not in (obj, target)])
