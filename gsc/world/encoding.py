@@ -163,7 +163,7 @@ def scene_of(state: np.ndarray, names: dict[int, str] | None = None) -> Scene:
             break
         kind = max(O.MOVABLE_KINDS, key=lambda k: row[KIND_FEATURE[k]])
         size = O.fixed_size(kind) or tuple(float(v) for v in row[7:10])
-        template.append(SceneObject(names.get(r, f"{kind}_{r}"), kind, tuple(size), Pose()))
+        template.append(SceneObject(names.get(r, f"{kind}_{r}"), kind, size, Pose()))
     return decode(state, Scene(tuple(template)), normalized=False)
 
 
