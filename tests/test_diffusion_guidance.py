@@ -1,10 +1,10 @@
-"""Constraint guidance: sign, scaling, the gradient through the network, and its effect."""
+"""Constraint guidance: sign, scaling, the gradient through the network, and its effect; classifier-free guidance."""
 
 from __future__ import annotations
 
 import torch
 
-from gsc.diffusion import CosineSchedule, guided, sample_dpmpp_2m
+from gsc.diffusion import CosineSchedule, free_guided, guided, sample_dpmpp_2m
 from gsc.diffusion.constraints import InsideRegion, compile_constraints
 from gsc.diffusion.gaussian import Gaussian
 
@@ -83,3 +83,22 @@ def test_alpha_zero_is_the_unguided_eps_and_dims_restrict_the_update():
     assert torch.equal(only_y[:, 0], eps_fn(x, t)[:, 0])
     torch.testing.assert_close(only_y[:, 1], full[:, 1])
     assert (full[:, 1] > eps_fn(x, t)[:, 1]).all()  # log h falls away from 0: the score is pushed back
+
+
+def test_free_guidance_samples_the_conditional_tilted_away_from_the_bare_model():
+    """With unit covariances, p_c^(1 + w) / p_u^w is N((1 + w) mu_c - w mu_u, I) at every noise level,
+    so the guided eps is exactly that Gaussian's and the sampler must draw from it."""
+    mu_c, mu_u = torch.tensor([1.0, -0.5, 0.0], dtype=torch.float64), torch.tensor([0.0, 0.5, 2.0], dtype=torch.float64)
+    eye = torch.eye(3, dtype=torch.float64)
+    cond, bare = Gaussian(mu_c, eye).eps_fn(SCHEDULE), Gaussian(mu_u, eye).eps_fn(SCHEDULE)
+    assert free_guided(cond, bare, 0.0) is cond
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    t = torch.tensor([0.05, 0.2, 0.5, 0.8, 0.95], dtype=torch.float64)
+    for w in (0.5, 2.0):
+        tilted = Gaussian((1 + w) * mu_c - w * mu_u, eye)
+        assert torch.allclose(free_guided(cond, bare, w)(x, t), tilted.eps(x, t, SCHEDULE), atol=1e-12)
+        x_T = torch.randn(4000, 3, generator=g, dtype=torch.float64)
+        samples = sample_dpmpp_2m(free_guided(cond, bare, w), x_T, SCHEDULE, steps=20)
+        assert torch.allclose(samples.mean(0), tilted.mean, atol=0.06), samples.mean(0)
+        assert torch.allclose(samples.std(0), torch.ones(3, dtype=torch.float64), atol=0.05), samples.std(0)

@@ -179,6 +179,42 @@ def test_places_from_states_set_the_hook_down_where_the_chain_has_it_for_its_nex
     assert checked >= 2
 
 
+def test_start_guidance_contrasts_the_chain_with_the_same_chain_given_only_the_statics(monkeypatch):
+    from gsc.models.library import SkillLibrary
+    from gsc.planning import planner as P
+
+    library = SkillLibrary.load(precision="fp32")  # the shipped networks: untrained ones ignore what they are given
+
+    task = TASKS["hook_reach/1"]
+    scene = sample_scene(task, 0)
+    K = len(task.skeleton)
+    problem = build(scene, task.skeleton, [0.5] * K)
+    bare = problem.bare_known()
+    occupied = torch.as_tensor(E.occupied(scene))
+    statics = torch.zeros(E.ROWS, E.F, dtype=torch.bool)
+    statics[:, list(E.STATIC_FEATURES)] = True
+    statics[~occupied] = True
+    for k in range(K + 1):  # every state: the static features of occupied rows and the empty rows, nothing else
+        assert torch.equal(problem.layout.state(bare.mask, k), statics.reshape(-1))
+    for k in range(1, K + 1):
+        assert not problem.layout.action(bare.mask, k).any()
+    assert not (bare.mask & ~problem.known.mask).any() and torch.equal(bare.values, problem.known.values)
+
+    knowns = []
+    composer = P.compose_chain
+    monkeypatch.setattr(P, "compose_chain", lambda *a, known: knowns.append(known.mask) or composer(*a, known=known))
+    params = PlanParams(candidates=3, steps=3)
+    plain = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
+    assert len(knowns) == 1 and torch.equal(knowns[0], problem.known.mask)
+    sharp = plan(scene, task.skeleton, replace(params, start_guidance=2.0), torch.Generator().manual_seed(0), library)
+    assert len(knowns) == 3 and torch.equal(knowns[1], problem.known.mask) and torch.equal(knowns[2], bare.mask)
+    assert np.isfinite(sharp.candidate_actions).all() and not np.allclose(sharp.candidate_actions, plain.candidate_actions)
+    assert np.allclose(sharp.states[0], E.normalize(E.encode(scene)), atol=1e-6)  # the start state is still exact
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(PlanningError, match="start_guidance"):
+            PlanParams(start_guidance=bad)
+
+
 def test_bad_parameters_and_skeletons(library):
     scene = sample_scene("hook_reach/1", 0)
     with pytest.raises(PlanningError, match="gamma"):

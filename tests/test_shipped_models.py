@@ -47,11 +47,12 @@ def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings(m
     monkeypatch.setattr(models_check, "plan", lambda scene, steps, params, *a: asked.append(params) or planner(scene, steps, params, *a))
 
     assert set(cli.PRECISIONS) == set(PRECISIONS)  # the command line offers exactly the library's precisions
-    config = ModelsCheckConfig(scenes=2, skills=("pick",), steps=2, ranked_of=2, precision="bf16", corrector=1)
+    config = ModelsCheckConfig(scenes=2, skills=("pick",), steps=2, ranked_of=2, precision="bf16", corrector=1, start_guidance=1.5)
     report = run_models_check(config, progress=False)
-    assert (report["sampler"], report["steps"], report["precision"], report["scenes"], report["corrector"], report["scene_set"]) == \
-        ("fast", 2, "bf16", 2, 1, 0)
-    assert [(q.steps, q.corrector, q.candidates) for q in asked] == [(2, 1, 2)] * 2  # what the planner was asked for
+    assert (report["sampler"], report["steps"], report["precision"], report["scenes"], report["corrector"], report["scene_set"],
+            report["start_guidance"]) == ("fast", 2, "bf16", 2, 1, 0, 1.5)
+    # what the planner was asked for
+    assert [(q.steps, q.corrector, q.candidates, q.start_guidance) for q in asked] == [(2, 1, 2, 1.5)] * 2
     scenes = [[], []]
     drawn = models_check.sample_skill_scene
     for k in (0, 1):

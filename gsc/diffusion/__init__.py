@@ -10,7 +10,7 @@ from gsc.diffusion.constraints import (
     SpreadPlacements,
     compile_constraints,
 )
-from gsc.diffusion.guidance import LogLikelihood, guided
+from gsc.diffusion.guidance import LogLikelihood, free_guided, guided
 from gsc.diffusion.known import Known
 from gsc.diffusion.samplers import SAMPLERS, Callback, Langevin, sample_ancestral, sample_ddim, sample_dpmpp_2m
 from gsc.diffusion.schedule import CosineSchedule, EpsFn, time_grid
@@ -38,6 +38,7 @@ __all__ = [
     "SpreadPlacements",
     "compile_constraints",
     "compose_chain",
+    "free_guided",
     "guided",
     "part_mask",
     "sample_ancestral",

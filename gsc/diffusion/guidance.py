@@ -19,6 +19,11 @@ gradient of the summed log h is the per-sample gradient.
 with the nodes a constraint acts on: x0_hat is still differentiated through the network, but only
 the gradient with respect to the constrained nodes' x_t is applied. Without it every dim moves;
 through a rough network Jacobian that can kick nodes the constraint does not name.
+
+`free_guided` is classifier-free guidance: given the eps of the same model with and without what
+it is conditioned on, eps' = eps + w (eps - eps_bare) is the eps of p(x | c)^(1 + w) / p(x)^w =
+p(x | c) p(c | x)^w / p(c)^w, the conditional weighted by the implicit classifier p(c | x) to the
+power w (no classifier is trained; w = 0 leaves the conditional as it is).
 """
 
 from __future__ import annotations
@@ -52,5 +57,18 @@ def guided(
             grad = grad * dims.to(grad.device)
         _, sigma = schedule.alpha_sigma(t)
         return e.detach() - alpha * per_sample(sigma, x_t) * grad
+
+    return eps
+
+
+def free_guided(eps_fn: EpsFn, bare: EpsFn, weight: float) -> EpsFn:
+    """Classifier-free guidance: eps_fn's eps pushed `weight` times further from `bare`'s (the same
+    model not given the condition)."""
+    if weight == 0.0:
+        return eps_fn
+
+    def eps(x_t: Tensor, t: Tensor) -> Tensor:
+        e = eps_fn(x_t, t)
+        return e + weight * (e - bare(x_t, t))
 
     return eps

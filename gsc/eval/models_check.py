@@ -6,7 +6,8 @@ data never used. On each, the skill model samples the action conditioned on the 
 it; the data-collection policy (heuristic plus noise, 10% uniform) is run on the same scene for the
 data distribution's rate. `ranked_of` candidates ranked by Q are reported separately. `scene_set`
 k > 0 draws another `scenes` held-out scenes, from stream CHECK_STREAM + k (disjoint from the data's
-streams and from the other sets).
+streams and from the other sets). `start_guidance` w > 0 samples with classifier-free guidance on
+the start state (`PlanParams.start_guidance`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class ModelsCheckConfig:
     sampler: str = "fast"
     steps: int | None = None
     corrector: int = 0  # Langevin corrector steps per noise level (PlanParams.corrector)
+    start_guidance: float = 0.0  # classifier-free guidance on the start state (PlanParams.start_guidance)
     ranked_of: int = 8
     models: str | None = None  # checkpoint root (default: the shipped models)
     precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
@@ -50,7 +52,8 @@ def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: 
     library = SkillLibrary.load(config.models, config.skills, config.precision)
     report: dict = {"skills": {}, "data_distribution": {}, f"ranked_of_{config.ranked_of}": {}, "scenes": config.scenes,
                     "sampler": config.sampler, "steps": PlanParams(sampler=config.sampler, steps=config.steps).num_steps,
-                    "precision": library.precision, "corrector": config.corrector, "scene_set": config.scene_set}
+                    "precision": library.precision, "corrector": config.corrector, "scene_set": config.scene_set,
+                    "start_guidance": config.start_guidance}
     bar = tqdm(total=config.scenes * len(config.skills), desc="models check", file=sys.stderr, disable=not progress)
     with TableWorld() as world:
         for skill in config.skills:
@@ -63,7 +66,8 @@ def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: 
                 ss = sample_skill_scene(str(rng.choice(variants, p=weights / weights.sum())), world, rng)
                 steps = [Step(skill, ss.args)]
                 gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-                params = PlanParams(sampler=config.sampler, steps=config.steps, candidates=config.ranked_of, corrector=config.corrector)
+                params = PlanParams(sampler=config.sampler, steps=config.steps, candidates=config.ranked_of, corrector=config.corrector,
+                                    start_guidance=config.start_guidance)
                 p = plan(ss.scene, steps, params, gen, library)
                 single = p.candidate_actions[0, 0]  # the first sample, as drawn: no ranking
                 wins["model"] += prim.execute(world, ss.scene, ss.args, single).success

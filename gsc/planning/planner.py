@@ -3,12 +3,14 @@
 N candidate chains are sampled at once: the composed score of the skeleton's skill models
 (joint scores minus the gamma-mixed marginals at every shared state, gsc.diffusion.chain), with
 the known parts (gsc.planning.problem) given to the models clean and held by `Known`, and the
-constraints' gradient added with weight alpha (gsc.diffusion.guidance). Three steps then work on
-the drawn actions: `grasps_on_handle` (on by default) moves hook grasps onto the handle's axis,
-`places_from_states` (on by default) sets the action of each place whose object a later step uses
-from where the chain's next state has it (those links were drawn against that state), and
-`refine` (off by default) moves the places' actions up the constraints (clear_places: room for
-the hand), the placed objects' states following.
+constraints' gradient added with weight alpha (gsc.diffusion.guidance); with `start_guidance`
+w > 0 the eps is pushed w times further from the same chain's eps given only the static features
+(classifier-free guidance on the start state: samples that follow where things are more closely).
+Three steps then work on the drawn actions: `grasps_on_handle` (on by default) moves hook grasps
+onto the handle's axis, `places_from_states` (on by default) sets the action of each place whose
+object a later step uses from where the chain's next state has it (those links were drawn against
+that state), and `refine` (off by default) moves the places' actions up the constraints
+(clear_places: room for the hand), the placed objects' states following.
 
 Candidates are ranked first by how many physical checks they pass (gsc.planning.feasibility:
 predicted states with no two solid parts inside each other, up to the first stroke when the
@@ -34,7 +36,7 @@ import torch
 
 from gsc.diffusion.chain import compose_chain
 from gsc.diffusion.constraints import Constraint, compile_constraints
-from gsc.diffusion.guidance import guided
+from gsc.diffusion.guidance import free_guided, guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
 from gsc.planning.feasibility import all_passed, candidate_checks, rank, walk
@@ -63,6 +65,7 @@ class PlanParams:
     sampler: str = "fast"  # "fast" (DPM-Solver++ 2M) or "ancestral" (the paper's)
     steps: int | None = None  # default: 10 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
+    start_guidance: float = 0.0  # classifier-free guidance on the start state, its weight w (0: none)
     candidates: int = 32
     rounds: int = 1  # draw up to this many batches of `candidates`, stopping at one with a chain that passes every check
     rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
@@ -85,8 +88,10 @@ class PlanParams:
         for g in (self.gamma, *(self.gammas or ())):
             if not (isinstance(g, (int, float)) and 0.0 <= g <= 1.0):
                 raise PlanningError(f"gamma must lie in [0, 1], got {g}")
-        if not (isinstance(self.alpha, (int, float)) and np.isfinite(self.alpha) and self.alpha >= 0):
-            raise PlanningError(f"alpha must be a finite number >= 0, got {self.alpha}")
+        for name in ("alpha", "start_guidance"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise PlanningError(f"{name} must be a finite number >= 0, got {value}")
         for spec in self.constraints:
             Constraint.from_json(spec)  # a malformed spec fails here, naming the field
 
@@ -170,6 +175,9 @@ def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Gen
         raise PlanningError(f"no skill model for {missing}")
     chain = compose_chain(library.models, problem.links, E.STATE_DIM, 4, known=problem.known)
     schedule = library.models[problem.skeleton[0].primitive].schedule
+    if params.start_guidance:
+        bare = compose_chain(library.models, problem.links, E.STATE_DIM, 4, known=problem.bare_known())
+        chain = free_guided(chain, bare, params.start_guidance)
     eps_fn = chain
     guiding = bool(params.constraints) and params.alpha > 0
     if guiding:
