@@ -52,6 +52,8 @@ class ParamsPanel:
         self.rounds = gui.add_number("Rounds", st.rounds, min=1, max=100, step=1,
                                      hint="Draw up to this many batches of candidates, until one passes every physical check")
         self.corrector = gui.add_number("Langevin steps", st.corrector, min=0, max=16, step=1)
+        self.start_guidance = gui.add_slider("start guidance", 0.0, 5.0, 0.1, st.start_guidance,
+                                             hint="Classifier-free guidance on the start state: samples follow where things are more closely")
         self.refine = gui.add_number("Refine steps", st.refine, min=0, max=10000, step=10,
                                      hint="Gradient steps on the drawn actions towards the constraints (clear_places)")
         self.from_states = gui.add_checkbox("Places from states", st.places_from_states,
@@ -67,6 +69,7 @@ class ParamsPanel:
         self.candidates.on_update(on(lambda e: studio.update_settings(candidates=number(self.candidates, int))))
         self.rounds.on_update(on(lambda e: studio.update_settings(rounds=number(self.rounds, int))))
         self.corrector.on_update(on(lambda e: studio.update_settings(corrector=number(self.corrector, int))))
+        self.start_guidance.on_update(on(lambda e: studio.update_settings(start_guidance=number(self.start_guidance, float))))
         self.refine.on_update(on(lambda e: studio.update_settings(refine=number(self.refine, int))))
         self.from_states.on_update(on(lambda e: studio.update_settings(places_from_states=bool(self.from_states.value))))
         self.seed.on_update(on(lambda e: studio.update_settings(seed=number(self.seed, int))))
@@ -75,7 +78,8 @@ class ParamsPanel:
         st = self.studio.state.settings
         for handle, value in (
             (self.gamma, st.gamma), (self.per_link, st.per_link), (self.alpha, st.alpha), (self.sampler, st.sampler),
-            (self.steps, st.steps), (self.candidates, st.candidates), (self.rounds, st.rounds), (self.corrector, st.corrector), (self.refine, st.refine),
+            (self.steps, st.steps), (self.candidates, st.candidates), (self.rounds, st.rounds), (self.corrector, st.corrector),
+            (self.start_guidance, st.start_guidance), (self.refine, st.refine),
             (self.from_states, st.places_from_states), (self.seed, st.seed),
         ):
             if handle.value != value:

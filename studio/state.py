@@ -39,6 +39,7 @@ class Settings:
     candidates: int = 32
     rounds: int = 1  # batches of candidates drawn at most, until one passes every check (PlanParams.rounds)
     corrector: int = 0
+    start_guidance: float = 0.0  # classifier-free guidance on the start state (PlanParams.start_guidance)
     refine: int = 0  # Adam steps on the drawn actions towards the constraints (PlanParams.refine)
     places_from_states: bool = True  # PlanParams.places_from_states
     seed: int = 0
@@ -199,7 +200,7 @@ def plan_params(state: StudioState) -> PlanParams:
     return PlanParams(
         gamma=float(s.gamma), gammas=gammas, alpha=float(s.alpha), constraints=tuple(dict(c.spec) for c in state.constraints),
         sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), rounds=int(s.rounds),
-        refine=int(s.refine),
+        refine=int(s.refine), start_guidance=float(s.start_guidance),
         places_from_states=bool(s.places_from_states), trace=True,
     )
 
@@ -210,7 +211,8 @@ def apply_params(state: StudioState, params: PlanParams) -> None:
     state.settings = Settings(
         gamma=params.gamma, per_link=params.gammas is not None, gammas=resized(list(params.gammas or ()), K, params.gamma),
         alpha=params.alpha, sampler=params.sampler, steps=params.num_steps, candidates=params.candidates,
-        rounds=params.rounds, corrector=params.corrector, refine=params.refine, places_from_states=params.places_from_states, seed=state.settings.seed,
+        rounds=params.rounds, corrector=params.corrector, start_guidance=params.start_guidance, refine=params.refine,
+        places_from_states=params.places_from_states, seed=state.settings.seed,
     )
     state.constraints = [ConstraintEntry(dict(c)) for c in params.constraints]
     recheck_constraints(state)

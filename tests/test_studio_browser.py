@@ -97,7 +97,7 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, 
     s = studio
     monkeypatch.setattr(studio_app, "run_plan", paced(0.25))  # 1024 steps: over four minutes
     assert s.jobs.wait(60)
-    a, b = page, B.open_studio(browser, url(s), viewport=B.SMALL)
+    a, b = page, B.open_studio(browser, url(s), timeout_s=400.0, viewport=B.SMALL)
     a.get_by_role("tab", name="Task").click()
     B.choose(a, "Task", "constrained_packing/1")
     B.wait_for(lambda: s.state.task == "constrained_packing/1", 60, "the task to change")

@@ -142,6 +142,7 @@ def test_parameters_panel_builds_the_plan_parameters(studio):
     assert len(p.link_sliders) == 3 and all(sl.value == 0.3 for sl in p.link_sliders)
     p.link_sliders[1].value = 0.9
     p.alpha.value = 4.0
+    p.start_guidance.value = 1.5
     p.candidates.value = 7
     p.seed.value = 11
     p.sampler.value = "ancestral"
@@ -150,6 +151,7 @@ def test_parameters_panel_builds_the_plan_parameters(studio):
     params = S.plan_params(s.state)
     assert params.gammas == (0.3, 0.9, 0.3, 0.3) and params.gamma == 0.3 and params.alpha == 4.0
     assert params.sampler == "ancestral" and params.num_steps == 9 and params.candidates == 7 and s.state.settings.seed == 11
+    assert params.start_guidance == 1.5
 
 
 def test_constraints_panel_edits_checks_and_draws(studio):

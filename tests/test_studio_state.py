@@ -113,13 +113,19 @@ def test_every_constraint_kind_starts_from_a_usable_spec_and_refinement_reaches_
         assert spec["kind"] == kind
     clear = S.add_constraint(state, "clear_places")
     assert clear.error is None  # hook_reach/1 sets the hook down once
-    state.settings.refine, state.settings.rounds = 150, 3
+    state.settings.refine, state.settings.rounds, state.settings.start_guidance = 150, 3, 2.0
     params = S.plan_params(state)
     assert params.refine == 150 and params.rounds == 3 and params.constraints[0]["kind"] == "clear_places"
+    assert params.start_guidance == 2.0
     state.settings.refine, state.settings.places_from_states = 0, False
     assert not S.plan_params(state).places_from_states
+    state.settings.start_guidance = 0.0
     S.apply_params(state, params)
     assert state.settings.refine == 150 and state.settings.rounds == 3 and state.settings.places_from_states
+    assert state.settings.start_guidance == 2.0
+    state.settings.start_guidance = float("nan")
+    with pytest.raises(PlanningError, match="start_guidance"):
+        S.plan_params(state)
 
 
 def test_field_text_round_trip():
