@@ -8,6 +8,7 @@ import torch
 
 from gsc.diffusion.chain import Link, compose_chain
 from gsc.diffusion.known import Known
+from gsc.models.skill import static_known
 from gsc.models.untrained import untrained_library
 from gsc.planning.planner import PlanningError, PlanParams, plan
 from gsc.planning.problem import TableChainView, build, row_dims
@@ -194,6 +195,7 @@ def test_start_guidance_contrasts_the_chain_with_the_same_chain_given_only_the_s
     statics = torch.zeros(E.ROWS, E.F, dtype=torch.bool)
     statics[:, list(E.STATIC_FEATURES)] = True
     statics[~occupied] = True
+    assert torch.equal(static_known(torch.as_tensor(problem.start)), statics)  # the models read the same off the kind flags
     for k in range(K + 1):  # every state: the static features of occupied rows and the empty rows, nothing else
         assert torch.equal(problem.layout.state(bare.mask, k), statics.reshape(-1))
     for k in range(1, K + 1):

@@ -48,14 +48,18 @@ class SkillModel:
         return sigma[:, None] * x + alpha[:, None] * v  # eps = sigma x_t + alpha v
 
 
-def static_known(states: Tensor) -> Tensor:
-    """Always-known dims of normalised states (..., R, F): static features of occupied rows, all of empty ones."""
-    occupied = states[..., list(E.KIND_FEATURE.values())].abs().sum(-1) > 0  # (..., R): some kind flag set
-    known = torch.zeros(states.shape, dtype=torch.bool, device=states.device)
+def always_known(occupied: Tensor) -> Tensor:
+    """(..., R, F) bool for rows marked occupied (..., R): what a state is given whatever its poses,
+    the static features of occupied rows and the whole of empty ones."""
+    known = torch.zeros((*occupied.shape, E.F), dtype=torch.bool, device=occupied.device)
     known[..., list(E.STATIC_FEATURES)] = True
-    known &= occupied[..., None]
     known |= ~occupied[..., None]
     return known
+
+
+def static_known(states: Tensor) -> Tensor:
+    """Always-known dims of normalised states (..., R, F), the occupied rows read off their kind flags."""
+    return always_known(states[..., list(E.KIND_FEATURE.values())].abs().sum(-1) > 0)
 
 
 def untouched_rows(states: Tensor, moves: tuple[int, ...]) -> Tensor:

@@ -19,6 +19,7 @@ from torch import Tensor
 
 from gsc.diffusion.chain import ChainLayout, Link
 from gsc.diffusion.known import Known
+from gsc.models.skill import always_known
 from gsc.planning.clearance import place_clearance
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
@@ -61,7 +62,7 @@ class ChainProblem:
         """`known` less the start state: only the static features of occupied rows and the empty rows,
         in every state (what classifier-free guidance on the start state contrasts with)."""
         K = self.num_links
-        statics = _statics(E.occupied(self.scene)).reshape(1, -1).expand(K + 1, -1)
+        statics = always_known(torch.as_tensor(E.occupied(self.scene))).reshape(1, -1).expand(K + 1, -1)
         mask = self.layout.join(statics, torch.zeros(K, A, dtype=torch.bool))
         return Known(self.known.values, self.known.mask & mask, self.known.ties)
 
@@ -99,21 +100,13 @@ def build(scene: Scene, skeleton, gammas, start: np.ndarray | None = None) -> Ch
     flat = torch.as_tensor(start.reshape(-1))
     for k in range(K + 1):
         sl = layout.state_slice(k)
-        node = _statics(occupied)
+        node = always_known(torch.as_tensor(occupied))
         for r in range(E.ROWS):
             if occupied[r] and r not in moved[k]:
                 node[r] = True
         values[sl] = flat
         mask[sl] = node.reshape(-1)
     return ChainProblem(scene, steps, layout, links, perms, Known(values, mask, _ties(layout, steps, scene)), start, moved)
-
-
-def _statics(occupied: np.ndarray) -> Tensor:
-    """(R, F) bool: what a state is given whatever the start: occupied rows' static features, empty rows whole."""
-    node = torch.zeros(E.ROWS, E.F, dtype=torch.bool)
-    node[:, list(E.STATIC_FEATURES)] = True
-    node[~torch.as_tensor(occupied)] = True
-    return node
 
 
 def _moved_rows(scene: Scene, step) -> set[int]:
