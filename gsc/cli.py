@@ -121,9 +121,9 @@ def _models_check(args: argparse.Namespace) -> int:
     from gsc.eval.models_check import ModelsCheckConfig, run_models_check
 
     skills = tuple(args.skills.split(",")) if args.skills else ModelsCheckConfig().skills
+    guidance = {} if args.start_guidance is None else {"start_guidance": args.start_guidance}
     config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models,
-                              precision=args.precision, corrector=args.corrector, scene_set=args.scene_set,
-                              start_guidance=args.start_guidance)
+                              precision=args.precision, corrector=args.corrector, scene_set=args.scene_set, **guidance)
     _write_json(args.json, run_models_check(config))
     return 0
 
@@ -136,8 +136,8 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--sampler", default="fast", choices=["fast", "ancestral"])
     check.add_argument("--steps", type=int, default=None)
     check.add_argument("--corrector", type=int, default=0, help="Langevin corrector steps per noise level (default: none, as plans)")
-    check.add_argument("--start-guidance", type=float, default=0.0, metavar="W",
-                       help="classifier-free guidance on the start state, weight W (default: none, as plans)")
+    check.add_argument("--start-guidance", type=float, default=None, metavar="W",
+                       help="classifier-free guidance on the start state, weight W (default 2; 0: none, as plans)")
     check.add_argument("--scene-set", type=int, default=0, help="which held-out scenes (default 0; 1, 2, ...: further disjoint sets)")
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
     check.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)

@@ -64,6 +64,12 @@ def test_models_check_runs_each_policy_in_the_simulator_and_names_its_settings(m
     for key in ("skills", "data_distribution", "ranked_of_2"):
         assert set(report[key]) == {"pick"} and report[key]["pick"] in (0.0, 0.5, 1.0)
 
+    configs = []  # the command line: guidance at w = 2 unless told otherwise, 0 turning it off
+    monkeypatch.setattr(models_check, "run_models_check", lambda c: configs.append(c) or {})
+    for argv in ([], ["--start-guidance", "0"]):
+        assert cli.main(["models", "check", "--scenes", "1", *argv]) == 0
+    assert [c.start_guidance for c in configs] == [2.0, 0.0]
+
 
 def test_the_default_precision_is_bf16_only_where_the_cpu_computes_it(monkeypatch):
     from gsc.models import library as L

@@ -6,8 +6,11 @@ data never used. On each, the skill model samples the action conditioned on the 
 it; the data-collection policy (heuristic plus noise, 10% uniform) is run on the same scene for the
 data distribution's rate. `ranked_of` candidates ranked by Q are reported separately. `scene_set`
 k > 0 draws another `scenes` held-out scenes, from stream CHECK_STREAM + k (disjoint from the data's
-streams and from the other sets). `start_guidance` w > 0 samples with classifier-free guidance on
-the start state (`PlanParams.start_guidance`).
+streams and from the other sets). The single samples are drawn with classifier-free guidance on
+the start state (`PlanParams.start_guidance`) at weight `start_guidance`, 2 unless told otherwise:
+one sample has no ranking to set back the places whose hand comes down beside a neighbour, and
+guidance made them rarer (README, stops 22-23). Plans default to no guidance (0), their
+candidates ranked and refined.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ class ModelsCheckConfig:
     sampler: str = "fast"
     steps: int | None = None
     corrector: int = 0  # Langevin corrector steps per noise level (PlanParams.corrector)
-    start_guidance: float = 0.0  # classifier-free guidance on the start state (PlanParams.start_guidance)
+    start_guidance: float = 2.0  # classifier-free guidance on the start state (PlanParams.start_guidance; 0: none, as plans)
     ranked_of: int = 8
     models: str | None = None  # checkpoint root (default: the shipped models)
     precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
