@@ -57,14 +57,19 @@ def always_known(occupied: Tensor) -> Tensor:
     return known
 
 
+def occupied_rows(states: Tensor) -> Tensor:
+    """(..., R) bool of normalised states (..., R, F): the rows with some kind flag set."""
+    return states[..., list(E.KIND_FEATURE.values())].abs().sum(-1) > 0
+
+
 def static_known(states: Tensor) -> Tensor:
     """Always-known dims of normalised states (..., R, F), the occupied rows read off their kind flags."""
-    return always_known(states[..., list(E.KIND_FEATURE.values())].abs().sum(-1) > 0)
+    return always_known(occupied_rows(states))
 
 
 def untouched_rows(states: Tensor, moves: tuple[int, ...]) -> Tensor:
     """Occupied rows other than the end effector and the moved arguments (..., R) bool."""
-    occupied = states[..., list(E.KIND_FEATURE.values())].abs().sum(-1) > 0
+    occupied = occupied_rows(states)
     rows = torch.ones(states.shape[-2], dtype=torch.bool, device=states.device)
     rows[0] = False
     for i in moves:
