@@ -90,7 +90,16 @@ def test_a_box_grasp_fits_when_the_box_is_narrower_than_the_open_fingers(sx, sy,
     assert min(sx, sy) - 1e-9 <= width <= math.hypot(sx, sy) + 1e-9  # between the narrow side and the diagonal
     assert abs(width - width_across_fingers((sx, sy, 0.08), yaw + math.pi)) < 1e-9  # the fingers are symmetric
     assert width_across_fingers((sx, sy, 0.08), 0.0) == sy and abs(width_across_fingers((sx, sy, 0.08), math.pi / 2) - sx) < 1e-9
-    assert box_grasp_fits((sx, sy, 0.08), yaw) == (width <= MAX_WIDTH - 0.01)
+    if abs(width - (MAX_WIDTH - 0.01)) > 1e-9:  # at the limit itself, see the next test
+        assert box_grasp_fits((sx, sy, 0.08), yaw) == (width <= MAX_WIDTH - 0.01)
+
+
+def test_a_box_exactly_at_the_limit_fits_at_every_yaw_whatever_the_rounding():
+    yellow = (0.07, 0.05, 0.065)  # 7 cm across the fingers at a quarter turn: the open fingers' 8 cm less 1 cm
+    yaws = [k * math.pi / 2 for k in (-3, -1, 1, 3, 5)]
+    assert max(width_across_fingers(yellow, y) for y in yaws) > 0.07  # the rounding this test is about
+    assert all(box_grasp_fits(yellow, y) for y in yaws)
+    assert not any(box_grasp_fits(yellow, y, (1e-6, 0.0)) for y in yaws)  # a micrometre off centre along the closing line
 
 
 @settings(max_examples=150, deadline=None)

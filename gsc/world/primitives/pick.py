@@ -28,6 +28,7 @@ FINGER_DEPTH = 0.025  # the heuristic closes the fingers this far below an objec
 LIFTED_Z = 0.25  # a picked object must end at least this high
 FINGER_CLEARANCE = 0.01  # a box grasp wants the open fingers this much wider than the box across them
 PAD_INSET = 0.01  # ... and the middle of their pads this far inside the box's sides
+ROUNDING = 1e-9  # m: a box exactly at either limit (the yellow box's 7 cm across the fingers) fits at every yaw
 
 
 def width_across_fingers(size, yaw: float) -> float:
@@ -48,8 +49,8 @@ def box_grasp_fits(size, yaw: float, at=(0.0, 0.0)) -> bool:
     along = -s * at[0] + c * at[1]  # along the line the fingers close on (the box's y at yaw 0)
     across = c * at[0] + s * at[1]
     half_across = abs(c) * size[0] / 2 + abs(s) * size[1] / 2
-    return (width_across_fingers(size, yaw) / 2 + abs(along) <= (MAX_WIDTH - FINGER_CLEARANCE) / 2
-            and abs(across) <= half_across - PAD_INSET)
+    return (width_across_fingers(size, yaw) / 2 + abs(along) <= (MAX_WIDTH - FINGER_CLEARANCE) / 2 + ROUNDING
+            and abs(across) <= half_across - PAD_INSET + ROUNDING)
 
 
 class Pick(Primitive):
