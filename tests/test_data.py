@@ -73,6 +73,16 @@ def test_bad_data_gives_clear_errors(tmp_path):
         CollectConfig(skill="juggle")
 
 
+def test_a_shard_names_its_skill_and_is_refused_in_another_skills_data(tiny, tmp_path):
+    config, _ = tiny
+    shard = shard_path(config.directory, 0)
+    assert str(np.load(shard, allow_pickle=False)["skill"]) == "pick"
+    (tmp_path / "push").mkdir()
+    shard_path(tmp_path / "push", 0).write_bytes(shard.read_bytes())
+    with pytest.raises(DatasetError, match="a pick shard in the push data"):
+        TransitionDataset.load(tmp_path, "push")
+
+
 def test_the_dataset_is_the_recorded_prefix_whatever_ran_in_flight(tiny):
     config, summary = tiny
     data = TransitionDataset.load(config.out, "pick")

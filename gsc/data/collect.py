@@ -4,7 +4,8 @@ Episodes are grouped into shards of `shard_size`. Shard k of a skill is fully de
 (seed, skill, k): its scenes come from `skill_scenes` (1-4 boxes, hook, rack, chosen at random,
 meeting the skill's preconditions, the robot waiting at a random spot), its actions are 90%
 heuristic plus N(0, 0.05) noise and 10% uniform, each executed with physics; every transition is
-kept, failures included. A worker writes its shard atomically (`shard_00007.npz`), so an
+kept, failures included, with its arguments, object order, variant, failure reason and episode
+number; the shard also names its skill and (seed, k). A worker writes its shard atomically (`shard_00007.npz`), so an
 interrupted run resumes where it stopped and loses nothing but the shards in flight. The
 dataset is the shortest prefix of shards 0..K-1 holding at least N successes, so the same seed
 gives the same data whatever the number of workers.
@@ -58,7 +59,7 @@ def collect_shard(job: tuple[CollectConfig, int]) -> tuple[int, int]:
     config, k = job
     path = shard_path(config.directory, k)
     if path.exists():
-        return read_shard_successes(path)
+        return read_shard_successes(path, config.skill)
     with TableWorld() as world:  # a fresh world per shard: physics leaves traces between episodes
         rows = _collect_episodes(config, k, world)
     arrays = _arrays(rows, config, k)
@@ -103,6 +104,7 @@ def _arrays(rows: dict, config: CollectConfig, k: int) -> dict[str, np.ndarray]:
         "reason": np.array(rows["reason"], dtype="<U120"),
         "episode": np.array(rows["episode"], dtype=np.int64),
         "seed": np.array([config.seed, k], dtype=np.int64),
+        "skill": np.array(config.skill),
     }
 
 

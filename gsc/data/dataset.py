@@ -34,12 +34,16 @@ def shard_path(directory: Path, k: int) -> Path:
     return Path(directory) / f"shard_{k:05d}.npz"
 
 
-def _open(path: Path) -> dict[str, np.ndarray]:
+def _open(path: Path, skill: str | None = None) -> dict[str, np.ndarray]:
+    """A shard's FIELDS; with `skill`, refused when the shard names another (shards written before
+    they named their skill are taken on their folder's word)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = [f for f in FIELDS if f not in z.files]
             if missing:
                 raise DatasetError(f"{path}: not a transition shard (missing {missing})")
+            if skill is not None and "skill" in z.files and str(z["skill"]) != skill:
+                raise DatasetError(f"{path}: a {z['skill']} shard in the {skill} data")
             return {f: z[f] for f in FIELDS}
     except (OSError, ValueError) as e:
         if isinstance(e, DatasetError):
@@ -47,8 +51,8 @@ def _open(path: Path) -> dict[str, np.ndarray]:
         raise DatasetError(f"{path}: unreadable shard ({e})") from None
 
 
-def read_shard_successes(path: Path) -> tuple[int, int]:
-    data = _open(path)
+def read_shard_successes(path: Path, skill: str | None = None) -> tuple[int, int]:
+    data = _open(path, skill)
     return len(data["success"]), int(data["success"].sum())
 
 
@@ -119,7 +123,7 @@ class TransitionDataset:
                 raise DatasetError(f"{summary}: unreadable collection summary ({e})") from None
         parts, total, k = [], 0, 0
         while shard_path(directory, k).exists() and (successes is None or total < successes) and (limit is None or k < limit):
-            shard = _open(shard_path(directory, k))
+            shard = _open(shard_path(directory, k), skill)
             parts.append(shard)
             total += int(shard["success"].sum())
             k += 1
