@@ -132,3 +132,12 @@ def test_the_score_network_learns_from_the_successes_with_room_for_the_hand(plac
         score_examples(TrainConfig(skill="pick", min_hand_room=0.01), pick)
     with pytest.raises(DatasetError, match="place"):
         pick.hand_rooms()
+
+
+def test_the_summary_groups_failures_by_their_whole_cause_without_its_numbers():
+    reasons = ["the hook came down on red_box during the approach", "cyan_box moved 0.3 cm out (needs 1 cm)",
+               "cyan_box moved -0.0 cm out (needs 1 cm)", ""]
+    data = TransitionDataset("push", {"reason": np.array(reasons), "success": np.array([False, False, False, True]),
+                                      "variant": np.array(["push"] * 4)}, 1)
+    assert data.summary()["top_failures"] == {"cyan_box moved # cm out (needs # cm)": 2,
+                                              "the hook came down on red_box during the approach": 1}

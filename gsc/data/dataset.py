@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gsc.world import encoding as E
-from gsc.world.primitives import PRIMITIVES
+from gsc.world.primitives import PRIMITIVES, failure_cause
 from gsc.world.scene import Scene
 
 MAX_ARGS = 3
@@ -140,7 +140,7 @@ class TransitionDataset:
         reasons: dict[str, int] = {}
         for r, ok in zip(self.data["reason"], self.data["success"]):
             if not ok:
-                key = str(r).split(":")[0][:48]
+                key = failure_cause(str(r))
                 reasons[key] = reasons.get(key, 0) + 1
         return {"skill": self.skill, "transitions": len(self), "successes": self.successes, "shards": self.shards,
                 "variants": {str(v): int((self.data["variant"] == v).sum()) for v in np.unique(self.data["variant"])},

@@ -29,7 +29,7 @@ from gsc.execution.sim import SimExecutor
 from gsc.models.library import SkillLibrary, resolve_precision
 from gsc.runner import LocalRunner
 from gsc.world import predicates as P
-from gsc.world.primitives import PRIMITIVES
+from gsc.world.primitives import PRIMITIVES, failure_cause
 from gsc.world.sim import TableWorld
 from gsc.world.tasks import get, sample_scene
 
@@ -200,17 +200,10 @@ def summarise(records: list[dict], config: EvalConfig) -> dict:
     failures: dict[str, int] = {}
     for r in records:
         if not r["success"]:
-            key = f"step {r['failed_step']} {r['failed_primitive']}: {_cause(r['reason'])}" if r["failed_step"] else _cause(r["reason"])
+            key = f"step {r['failed_step']} {r['failed_primitive']}: {failure_cause(r['reason'])}" if r["failed_step"] else failure_cause(r["reason"])
             failures[key] = failures.get(key, 0) + 1
     out["failures"] = dict(sorted(failures.items(), key=lambda kv: -kv[1]))
     return out
-
-
-def _cause(reason: str) -> str:
-    """A reason with its numbers dropped, so failures group by cause."""
-    import re
-
-    return re.sub(r"-?\d+(\.\d+)?", "#", reason)[:80]
 
 
 def evaluate(config: EvalConfig, progress: bool = True, runner=None) -> dict:

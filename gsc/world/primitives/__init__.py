@@ -1,6 +1,6 @@
 """The four parameterised primitives: pick, place, pull, push."""
 
-from gsc.world.primitives.base import Outcome, Primitive, PrimitiveError
+from gsc.world.primitives.base import Outcome, Primitive, PrimitiveError, failure_cause
 from gsc.world.primitives.hook import HookStroke, Pull, Push
 from gsc.world.primitives.pick import Pick
 from gsc.world.primitives.place import Place
@@ -16,4 +16,4 @@ def get(name: str) -> Primitive:
         raise PrimitiveError(f"unknown primitive {name!r} (known: {', '.join(PRIMITIVES)})") from None
 
 
-__all__ = ["PRIMITIVES", "STROKES", "Outcome", "Primitive", "PrimitiveError", "get"]
+__all__ = ["PRIMITIVES", "STROKES", "Outcome", "Primitive", "PrimitiveError", "failure_cause", "get"]

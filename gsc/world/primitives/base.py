@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -27,6 +28,11 @@ UNIFORM_FRACTION = 0.1  # share of uniform actions in the data-collection mix
 
 class PrimitiveError(ValueError):
     """Parameters or arguments a primitive cannot take at all (wrong shape, NaN, unknown object)."""
+
+
+def failure_cause(reason: str) -> str:
+    """A failure reason with its numbers taken out, so that failures group by what went wrong."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason)[:80]
 
 
 @dataclass(frozen=True)
