@@ -7,9 +7,8 @@ heuristic plus N(0, 0.05) noise and 10% uniform, each executed with physics; eve
 kept, failures included, with its arguments, object order, variant, failure reason and episode
 number; the shard also names its skill and (seed, k). A worker writes its shard atomically
 (`shard_00007.npz`), so an interrupted run resumes where it stopped and loses nothing but the
-shards in flight. The
-dataset is the shortest prefix of shards 0..K-1 holding at least N successes, so the same seed
-gives the same data whatever the number of workers.
+shards in flight. The dataset is the shortest prefix of shards 0..K-1 holding at least N
+successes, so the same seed gives the same data whatever the number of workers.
 """
 
 from __future__ import annotations
