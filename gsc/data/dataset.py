@@ -34,15 +34,15 @@ def shard_path(directory: Path, k: int) -> Path:
     return Path(directory) / f"shard_{k:05d}.npz"
 
 
-def _open(path: Path, skill: str | None = None) -> dict[str, np.ndarray]:
-    """A shard's FIELDS; with `skill`, refused when the shard names another (shards written before
-    they named their skill are taken on their folder's word)."""
+def _open(path: Path, skill: str) -> dict[str, np.ndarray]:
+    """A shard's FIELDS, refused when the shard names a skill other than `skill` (shards written
+    before they named their skill are taken on their folder's word)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = [f for f in FIELDS if f not in z.files]
             if missing:
                 raise DatasetError(f"{path}: not a transition shard (missing {missing})")
-            if skill is not None and "skill" in z.files and str(z["skill"]) != skill:
+            if "skill" in z.files and str(z["skill"]) != skill:
                 raise DatasetError(f"{path}: a {z['skill']} shard in the {skill} data")
             return {f: z[f] for f in FIELDS}
     except (OSError, ValueError) as e:
@@ -51,7 +51,7 @@ def _open(path: Path, skill: str | None = None) -> dict[str, np.ndarray]:
         raise DatasetError(f"{path}: unreadable shard ({e})") from None
 
 
-def read_shard_successes(path: Path, skill: str | None = None) -> tuple[int, int]:
+def read_shard_successes(path: Path, skill: str) -> tuple[int, int]:
     data = _open(path, skill)
     return len(data["success"]), int(data["success"].sum())
 
