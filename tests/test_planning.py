@@ -59,7 +59,7 @@ def test_objects_a_step_leaves_alone_keep_their_pose_across_it(library):
     assert torch.equal(row(2, first), row(3, first)) and torch.equal(row(3, first), row(len(task.skeleton), first))
     assert not torch.equal(row(1, first), row(2, first))  # the place moves it
     assert not torch.equal(row(2, 0), row(3, 0))  # the end effector moves at every step
-    p = plan(scene, task.skeleton, PlanParams(candidates=3, steps=2), torch.Generator().manual_seed(0), library)
+    p = plan(scene, task.skeleton, PlanParams(rounds=1, refine=0, candidates=3, steps=2), torch.Generator().manual_seed(0), library)
     pose = slice(0, 7)
     assert np.array_equal(p.candidate_states[:, 2, first, pose], p.candidate_states[:, -1, first, pose])
 
@@ -75,7 +75,7 @@ def test_links_see_their_skill_order():
 def test_plan_shapes_determinism_and_known_dims(library):
     task = TASKS["constrained_packing/2"]
     scene = sample_scene(task, 0)
-    params = PlanParams(candidates=5, steps=4, trace=True)
+    params = PlanParams(rounds=1, refine=0, candidates=5, steps=4, trace=True)
     a = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
     b = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
     K = len(task.skeleton)
@@ -110,7 +110,7 @@ def test_guidance_runs_through_the_networks(library):
     task = TASKS["constrained_packing/2"]
     scene = sample_scene(task, 0)
     spec = {"kind": "spread_placements", "weight": 1.0}
-    p = plan(scene, task.skeleton, PlanParams(candidates=3, steps=3, constraints=(spec,), alpha=2.0), torch.Generator().manual_seed(0), library)
+    p = plan(scene, task.skeleton, PlanParams(rounds=1, refine=0, candidates=3, steps=3, constraints=(spec,), alpha=2.0), torch.Generator().manual_seed(0), library)
     assert np.isfinite(p.candidate_actions).all()
     with pytest.raises(ValueError, match="field 'weight'"):
         PlanParams(constraints=({"kind": "spread_placements", "weight": -1.0},))
@@ -120,8 +120,8 @@ def test_refinement_makes_room_for_the_hand_and_moves_the_placed_boxes_with_it(l
     task = TASKS["constrained_packing/2"]
     scene = sample_scene(task, 0)
     clear = ({"kind": "clear_places"},)
-    drawn = plan(scene, task.skeleton, PlanParams(candidates=6, steps=2, alpha=0.0, constraints=clear), torch.Generator().manual_seed(0), library)
-    refined = plan(scene, task.skeleton, PlanParams(candidates=6, steps=2, alpha=0.0, constraints=clear, refine=150),
+    drawn = plan(scene, task.skeleton, PlanParams(rounds=1, refine=0, candidates=6, steps=2, alpha=0.0, constraints=clear), torch.Generator().manual_seed(0), library)
+    refined = plan(scene, task.skeleton, PlanParams(rounds=1, candidates=6, steps=2, alpha=0.0, constraints=clear, refine=150),
                    torch.Generator().manual_seed(0), library)
     before = place_room(drawn.skeleton, scene, drawn.candidate_actions, drawn.candidate_states)
     after = place_room(refined.skeleton, scene, refined.candidate_actions, refined.candidate_states)
@@ -145,7 +145,7 @@ def test_refinement_makes_room_for_the_hand_and_moves_the_placed_boxes_with_it(l
 def test_refinement_leaves_a_place_that_a_later_push_relies_on(library):
     task = TASKS["rearrangement_push/1"]  # place(yellow_box, table), pick(hook), push(yellow_box, hook, rack)
     scene = sample_scene(task, 0)
-    params = PlanParams(candidates=4, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
+    params = PlanParams(rounds=1, refine=0, candidates=4, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
     drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
     refined = plan(scene, task.skeleton, replace(params, refine=30), torch.Generator().manual_seed(0), library)
     np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
@@ -154,7 +154,7 @@ def test_refinement_leaves_a_place_that_a_later_push_relies_on(library):
 def test_refinement_of_a_chain_without_places_leaves_it_as_drawn(library):
     scene = sample_scene(TASKS["hook_reach/1"], 0)  # what a re-plan of hook_reach/1's last step plans: one pick
     scene = scene.with_pose("yellow_box", resting_pose("box", scene.get("yellow_box").size, 0.5, 0.1, 0.3))
-    params = PlanParams(candidates=3, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
+    params = PlanParams(rounds=1, refine=0, candidates=3, steps=2, alpha=0.0, constraints=({"kind": "clear_places"},))
     drawn = plan(scene, ("pick(yellow_box)",), params, torch.Generator().manual_seed(0), library)
     refined = plan(scene, ("pick(yellow_box)",), replace(params, refine=20), torch.Generator().manual_seed(0), library)
     np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
@@ -163,7 +163,7 @@ def test_refinement_of_a_chain_without_places_leaves_it_as_drawn(library):
 def test_places_from_states_set_the_hook_down_where_the_chain_has_it_for_its_next_pick(library):
     task = TASKS["rearrangement_push/2"]  # the hook set aside and picked again, the cyan box set aside for good, a push
     scene = sample_scene(task, 0)
-    params = PlanParams(candidates=6, steps=2, places_from_states=False)
+    params = PlanParams(rounds=1, refine=0, candidates=6, steps=2, places_from_states=False)
     drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
     p = plan(scene, task.skeleton, replace(params, places_from_states=True), torch.Generator().manual_seed(0), library)
     place, checked = PRIMITIVES["place"], 0
@@ -205,7 +205,7 @@ def test_start_guidance_contrasts_the_chain_with_the_same_chain_given_only_the_s
     knowns = []
     composer = P.compose_chain
     monkeypatch.setattr(P, "compose_chain", lambda *a, known: knowns.append(known.mask) or composer(*a, known=known))
-    params = PlanParams(candidates=3, steps=3)
+    params = PlanParams(rounds=1, refine=0, candidates=3, steps=3)
     plain = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
     assert len(knowns) == 1 and torch.equal(knowns[0], problem.known.mask)
     sharp = plan(scene, task.skeleton, replace(params, start_guidance=2.0), torch.Generator().manual_seed(0), library)
@@ -224,7 +224,7 @@ def test_bad_parameters_and_skeletons(library):
     with pytest.raises(PlanningError, match="sampler"):
         PlanParams(sampler="magic")
     with pytest.raises(ValueError, match="step 1"):
-        plan(scene, ["pick(yellow_box)"], PlanParams(candidates=2, steps=2), None, library)
+        plan(scene, ["pick(yellow_box)"], PlanParams(rounds=1, refine=0, candidates=2, steps=2), None, library)
 
 
 def test_table_view_reads_physical_positions():
@@ -266,7 +266,7 @@ def test_more_rounds_are_drawn_only_while_no_candidate_passes_every_check(librar
 
     task = TASKS["rearrangement_push/1"]
     scene = sample_scene(task, 0)
-    params = PlanParams(candidates=4, steps=3, rounds=3, trace=True)
+    params = PlanParams(refine=0, candidates=4, steps=3, rounds=3, trace=True)
     p = plan(scene, task.skeleton, params, torch.Generator().manual_seed(2), library)
     n = len(p.ranking)
     assert n in (4, 8, 12) and p.timings["rounds"] == n // 4
@@ -287,7 +287,7 @@ def test_hook_grasps_are_put_on_the_handle_and_box_grasps_left_as_drawn(library)
 
     task = TASKS["rearrangement_push/2"]  # picks: the hook twice, the cyan box once
     scene = sample_scene(task, 0)
-    params = PlanParams(candidates=6, steps=2, grasps_on_handle=False)
+    params = PlanParams(rounds=1, refine=0, candidates=6, steps=2, grasps_on_handle=False)
     drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
     p = plan(scene, task.skeleton, replace(params, grasps_on_handle=True), torch.Generator().manual_seed(0), library)
     pick = PRIMITIVES["pick"]

@@ -28,7 +28,7 @@ def test_a_goal_reached_early_ends_the_run_as_a_success(world):
         w.settle()
         return w.read()
 
-    args = (world, scene, task.skeleton, task.goal, PlanParams(candidates=2, steps=2), untrained_library())
+    args = (world, scene, task.skeleton, task.goal, PlanParams(rounds=1, refine=0, candidates=2, steps=2), untrained_library())
     result = run_closed_loop(*args, torch.Generator().manual_seed(0), perturb=knock_under)
     assert result.success and result.goal_reached_at == 0 and len(result.events) == 1
     assert "the goal already holds: done" in result.events[0].why and not P.failing(result.scene, task.goal)
@@ -50,7 +50,7 @@ def test_a_goal_missed_after_the_last_step_is_re_planned_from_where_the_skeleton
         return w.read()
 
     loop = LoopConfig(q_threshold=0.0, drift=10.0, max_replans=1)  # only the goal can call for a re-plan
-    result = run_closed_loop(world, scene, skeleton, goal, PlanParams(candidates=2, steps=2), untrained_library(),
+    result = run_closed_loop(world, scene, skeleton, goal, PlanParams(rounds=1, refine=0, candidates=2, steps=2), untrained_library(),
                              torch.Generator().manual_seed(0), loop, perturb=undo_once)
     assert "the goal does not hold after the last step (on(red_box, rack))" in result.events[1].why
     assert result.events[1].replan_from == 0 and result.replans == 1
@@ -61,7 +61,7 @@ def test_when_re_plans_run_out_the_run_goes_on_open_loop(world):
     task = TASKS["hook_reach/1"]
     scene = sample_scene(task, 0)
     loop = LoopConfig(q_threshold=2.0, max_replans=0)  # every step looks failed, and there is no re-plan to spend
-    result = run_closed_loop(world, scene, task.skeleton, task.goal, PlanParams(candidates=2, steps=2), untrained_library(),
+    result = run_closed_loop(world, scene, task.skeleton, task.goal, PlanParams(rounds=1, refine=0, candidates=2, steps=2), untrained_library(),
                              torch.Generator().manual_seed(0), loop)
     assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]  # every step, once, as the baseline
     assert "out of re-plans: going on with the plan, open loop" in result.events[0].why
@@ -143,7 +143,7 @@ def test_a_blind_replay_misses_a_displaced_box_that_the_open_loop_grounds_its_gr
 def test_a_blind_run_is_the_open_loop_without_grounding_and_does_not_re_plan(world):
     task = TASKS["hook_reach/1"]
     scene = sample_scene(task, 0)
-    args = (world, scene, task.skeleton, task.goal, PlanParams(candidates=2, steps=2), untrained_library(), torch.Generator().manual_seed(0))
+    args = (world, scene, task.skeleton, task.goal, PlanParams(rounds=1, refine=0, candidates=2, steps=2), untrained_library(), torch.Generator().manual_seed(0))
     result = run_closed_loop(*args, mode="blind")
     assert result.replans == 0 and [e.step for e in result.events] == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="mode is one of replan, open, blind, got 'shut'"):

@@ -29,7 +29,7 @@ def test_every_skill_ships_its_models(shipped):
 def test_plans_every_task_end_to_end(shipped, world, name):
     task = TASKS[name]
     scene = sample_scene(task, 0)
-    p = plan(scene, task.skeleton, PlanParams(candidates=2, steps=3), torch.Generator().manual_seed(0), shipped)
+    p = plan(scene, task.skeleton, PlanParams(rounds=1, refine=0, candidates=2, steps=3), torch.Generator().manual_seed(0), shipped)
     assert p.actions.shape == (len(task.skeleton), 4) and np.all(np.abs(p.actions) <= 1.0)
     assert np.all((p.candidate_scores >= 0) & (p.candidate_scores <= 1))
     result = SimExecutor(world).run(scene, p.skeleton, p.actions)

@@ -8,7 +8,7 @@ import pytest
 from gsc.cli import main
 from gsc.world import predicates as P
 from gsc.world.oracle import solve
-from gsc.world.tasks import TASKS, get, sample_scene
+from gsc.world.tasks import TASKS, TaskError, get, sample_scene
 
 
 def test_there_are_the_papers_ten_tasks():
@@ -16,7 +16,7 @@ def test_there_are_the_papers_ten_tasks():
         [f"hook_reach/{i}" for i in (1, 2, 3)] + [f"constrained_packing/{i}" for i in (1, 2, 3)]
         + [f"rearrangement_push/{i}" for i in (1, 2, 3, 4)]
     )
-    with pytest.raises(KeyError, match="unknown task"):
+    with pytest.raises(TaskError, match="unknown task"):
         get("hook_reach/9")
 
 
@@ -53,5 +53,5 @@ def test_world_check_of_one_task(tmp_path):
     assert report["primitives"] == {} and list(report["tasks"]) == ["hook_reach/1"]
     assert report["tasks"]["hook_reach/1"] == {"valid_scenes": 1.0, "oracle_success": 1.0}  # the oracle solves its scene
     assert report["config"]["tasks"] == ["hook_reach/1"] and report["primitives_per_second"] > 0
-    with pytest.raises(KeyError, match="unknown task"):
+    with pytest.raises(TaskError, match="unknown task"):
         main(["world", "check", "--tasks", "hook_reach/9"])

@@ -141,7 +141,7 @@ def run_bench(cfg: BenchConfig = BenchConfig()) -> dict:
         for r in range(cfg.repeats):
             for m in counting.values():
                 m.flops = 0.0
-            params = PlanParams(sampler=sampler, candidates=cfg.candidates, constraints=constraint)
+            params = PlanParams(sampler=sampler, candidates=cfg.candidates, constraints=constraint, alpha=1.0, refine=0, rounds=1)
             start = time.perf_counter()
             plan(scene, skeleton, params, torch.Generator().manual_seed(r), counted)
             best = min(best, time.perf_counter() - start)

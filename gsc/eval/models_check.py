@@ -9,8 +9,10 @@ k > 0 draws another `scenes` held-out scenes, from stream CHECK_STREAM + k (disj
 streams and from the other sets). The single samples are drawn with classifier-free guidance on
 the start state (`PlanParams.start_guidance`) at weight `start_guidance`, 2 unless told otherwise:
 one sample has no ranking to set back the places whose hand comes down beside a neighbour, and
-guidance made them rarer (README, stops 22-23). Plans default to no guidance (0), their
-candidates ranked and refined.
+guidance made them rarer (docs/history.md). Plans default to no guidance (0), their candidates
+ranked and refined. Without `preset` a sample is the model's own (no repair, refinement or second
+round); with one (`PlanParams.PRESETS`) it goes through that planner, the check's sampler settings
+on top.
 """
 
 from __future__ import annotations
@@ -45,18 +47,28 @@ class ModelsCheckConfig:
     models: str | None = None  # checkpoint root (default: the shipped models)
     precision: str | None = None  # the score networks' ("fp32" or "bf16"; default: the library's default)
     scene_set: int = 0  # which held-out scenes: random stream CHECK_STREAM + scene_set
+    preset: str | None = None  # plan each sample with this planner preset (default: the model's own sample)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.scene_set, int) and self.scene_set >= 0):
             raise ValueError(f"scene_set must be a whole number >= 0, got {self.scene_set!r}")
+        self.params()  # a bad preset or sampler setting fails here
+
+    def params(self) -> PlanParams:
+        """What each scene's one-step plan samples with."""
+        sampling = {"sampler": self.sampler, "steps": self.steps, "candidates": self.ranked_of, "corrector": self.corrector,
+                    "start_guidance": self.start_guidance}
+        if self.preset is None:
+            return PlanParams(**sampling, refine=0, rounds=1, constraints=())  # the model's own samples
+        return PlanParams.preset(self.preset, **sampling)
 
 
 def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: bool = True) -> dict:
     library = SkillLibrary.load(config.models, config.skills, config.precision)
     report: dict = {"skills": {}, "data_distribution": {}, f"ranked_of_{config.ranked_of}": {}, "scenes": config.scenes,
-                    "sampler": config.sampler, "steps": PlanParams(sampler=config.sampler, steps=config.steps).num_steps,
+                    "sampler": config.sampler, "steps": config.params().num_steps,
                     "precision": library.precision, "corrector": config.corrector, "scene_set": config.scene_set,
-                    "start_guidance": config.start_guidance}
+                    "start_guidance": config.start_guidance, "preset": config.preset}
     bar = tqdm(total=config.scenes * len(config.skills), desc="models check", file=sys.stderr, disable=not progress)
     with TableWorld() as world:
         for skill in config.skills:
@@ -69,9 +81,7 @@ def run_models_check(config: ModelsCheckConfig = ModelsCheckConfig(), progress: 
                 ss = sample_skill_scene(str(rng.choice(variants, p=weights / weights.sum())), world, rng)
                 steps = [Step(skill, ss.args)]
                 gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-                params = PlanParams(sampler=config.sampler, steps=config.steps, candidates=config.ranked_of, corrector=config.corrector,
-                                    start_guidance=config.start_guidance)
-                p = plan(ss.scene, steps, params, gen, library)
+                p = plan(ss.scene, steps, config.params(), gen, library)
                 single = p.candidate_actions[0, 0]  # the first sample, as drawn: no ranking
                 wins["model"] += prim.execute(world, ss.scene, ss.args, single).success
                 wins["ranked"] += prim.execute(world, ss.scene, ss.args, p.actions[0]).success

@@ -312,14 +312,16 @@ def all_passed(checks: dict[str, np.ndarray]) -> np.ndarray:
     return np.all([v >= 1.0 for v in checks.values()], axis=0)
 
 
-def rank(scores: np.ndarray, checks: dict[str, np.ndarray], rollout_scores: np.ndarray | None = None) -> np.ndarray:
+def rank(scores: np.ndarray, checks: dict[str, np.ndarray] | None, rollout_scores: np.ndarray | None = None) -> np.ndarray:
     """Candidates best first: first by how many of the physical checks they pass (`candidate_checks`,
-    fractions allowed), then by the product of their Q scores (N, K) (times Q along the rollout where
-    given). Among candidates that fail the same checks Q still decides; ties keep sampling order."""
+    fractions allowed; None: no checks, the paper's ranking), then by the product of their Q scores
+    (N, K) (times Q along the rollout where given). Among candidates that fail the same checks Q still
+    decides; ties keep sampling order."""
     q = np.prod(scores, axis=1)
     if rollout_scores is not None:
         q = q * np.prod(rollout_scores, axis=1)
-    return np.lexsort((-q, -sum(checks.values())))
+    passed = sum(checks.values()) if checks else np.zeros(len(q))
+    return np.lexsort((-q, -passed))
 
 
 def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ at every sampler step.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 import torch
@@ -56,41 +56,53 @@ class PlanningError(ValueError):
     pass
 
 
+CLEAR_PLACES = {"kind": "clear_places", "weight": 100.0}  # room for the hand where each place lets go
+
+
 @dataclass(frozen=True)
 class PlanParams:
+    """The planner's settings; the defaults are the `full` preset (`PRESETS`)."""
+
     gamma: float = 0.5
     gammas: tuple[float, ...] | None = None  # per link; overrides gamma where given
-    alpha: float = 1.0
-    constraints: tuple[dict, ...] = ()
+    alpha: float = 0.0  # weight of the constraints' guidance while sampling
+    constraints: tuple[dict, ...] = (CLEAR_PLACES,)
     sampler: str = "fast"  # "fast" (DPM-Solver++ 2M) or "ancestral" (the paper's)
     steps: int | None = None  # default: 10 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
     start_guidance: float = 0.0  # classifier-free guidance on the start state, its weight w (0: none)
-    candidates: int = 32
-    rounds: int = 1  # draw up to this many batches of `candidates`, stopping at one with a chain that passes every check
+    candidates: int = 16
+    rounds: int = 3  # draw up to this many batches of `candidates`, stopping at one with a chain that passes every check
+    rank_checks: bool = True  # rank first by the physical checks (`feasibility.rank`), then by Q; off: by Q alone
     rollout_check: bool = True  # rank also by Q along the actions' rollout through the dynamics models
-    refine: int = 0  # gradient steps on the sampled actions towards the constraints (`refine_actions`; 0: none)
+    refine: int = 200  # gradient steps on the sampled actions towards the constraints (`refine_actions`; 0: none)
     places_from_states: bool = True  # set the action of a place whose object is used again from the chain's next state
     grasps_on_handle: bool = True  # move every hook grasp onto the handle's axis (`Pick.on_handle`)
     trace: bool = False
 
     def __post_init__(self):
+        for f in fields(self):
+            value, kind = getattr(self, f.name), _KINDS.get(f.name)
+            if kind is not None and not _is(value, kind):
+                raise PlanningError(f"{f.name} must be {_KIND_NAMES[kind]}, got {value!r}")
         if self.sampler not in SAMPLERS:
             raise PlanningError(f"sampler must be one of {sorted(SAMPLERS)}, got {self.sampler!r}")
         if self.candidates < 1:
             raise PlanningError(f"candidates must be at least 1, got {self.candidates}")
-        if not (isinstance(self.rounds, int) and 1 <= self.rounds <= 100):
+        if not 1 <= self.rounds <= 100:
             raise PlanningError(f"rounds must be a whole number in [1, 100], got {self.rounds!r}")
         if self.steps is not None and not 1 <= self.steps <= 1024:
             raise PlanningError(f"steps must lie in [1, 1024], got {self.steps}")
-        if not (isinstance(self.refine, int) and 0 <= self.refine <= 10000):
+        if not 0 <= self.refine <= 10000:
             raise PlanningError(f"refine must be a whole number of steps in [0, 10000], got {self.refine!r}")
+        if not 0 <= self.corrector <= 64:
+            raise PlanningError(f"corrector must be a whole number of steps in [0, 64], got {self.corrector!r}")
         for g in (self.gamma, *(self.gammas or ())):
-            if not (isinstance(g, (int, float)) and 0.0 <= g <= 1.0):
+            if not (_is(g, float) and 0.0 <= g <= 1.0):
                 raise PlanningError(f"gamma must lie in [0, 1], got {g}")
         for name in ("alpha", "start_guidance"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+            if not (np.isfinite(value) and value >= 0):
                 raise PlanningError(f"{name} must be a finite number >= 0, got {value}")
         for spec in self.constraints:
             Constraint.from_json(spec)  # a malformed spec fails here, naming the field
@@ -105,6 +117,21 @@ class PlanParams:
             raise PlanningError(f"{len(given)} gammas for {links} links")
         return given + [self.gamma] * (links - len(given))
 
+    @staticmethod
+    def preset(name: str, **overrides) -> "PlanParams":
+        """The preset `name` (`PRESETS`) with `overrides` (PlanParams fields, JSON values allowed) on top."""
+        if name not in PRESETS:
+            raise PlanningError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
+        return PlanParams.from_json({**PRESETS[name], **overrides})
+
+    def preset_name(self) -> str:
+        """The preset these settings are (the trace aside), or "custom"."""
+        mine = {k: v for k, v in self.to_json().items() if k != "trace"}
+        for name in PRESETS:
+            if {k: v for k, v in PlanParams.preset(name).to_json().items() if k != "trace"} == mine:
+                return name
+        return "custom"
+
     def to_json(self) -> dict:
         d = asdict(self)
         d["gammas"] = None if self.gammas is None else list(self.gammas)
@@ -113,13 +140,54 @@ class PlanParams:
 
     @staticmethod
     def from_json(data: dict) -> "PlanParams":
-        try:
-            d = dict(data)
-            d["gammas"] = None if d.get("gammas") is None else tuple(float(g) for g in d["gammas"])
-            d["constraints"] = tuple(d.get("constraints", ()))
-            return PlanParams(**d)
-        except TypeError as e:
-            raise PlanningError(f"bad plan parameters: {e}") from None
+        if not isinstance(data, dict):
+            raise PlanningError(f"plan parameters must be a JSON object, got {data!r}")
+        known = [f.name for f in fields(PlanParams)]
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise PlanningError(f"unknown plan parameter(s) {', '.join(map(repr, unknown))} (known: {', '.join(known)})")
+        d = dict(data)
+        gammas, constraints = d.get("gammas"), d.get("constraints", PlanParams.constraints)
+        if gammas is not None:
+            if not isinstance(gammas, (list, tuple)):
+                raise PlanningError(f"gammas must be a list of numbers in [0, 1], got {gammas!r}")
+            d["gammas"] = tuple(gammas)
+        if not isinstance(constraints, (list, tuple)) or not all(isinstance(c, dict) for c in constraints):
+            raise PlanningError(f"constraints must be a list of constraint objects, got {constraints!r}")
+        d["constraints"] = tuple(dict(c) for c in constraints)
+        return PlanParams(**d)
+
+
+_KINDS = {"gamma": float, "alpha": float, "start_guidance": float, "sampler": str, "steps": (int, type(None)), "corrector": int,
+          "candidates": int, "rounds": int, "refine": int, "rank_checks": bool, "rollout_check": bool,
+          "places_from_states": bool, "grasps_on_handle": bool, "trace": bool}
+_KIND_NAMES = {float: "a number", str: "a string", int: "a whole number", bool: "true or false",
+               (int, type(None)): "a whole number or null"}
+
+
+def _is(value, kind) -> bool:
+    """JSON-typed: a bool is no number here, an int is a float."""
+    if isinstance(value, bool) or isinstance(value, np.bool_):
+        return kind is bool
+    if kind is float:
+        return isinstance(value, (int, float, np.integer, np.floating))
+    if kind is int:
+        return isinstance(value, (int, np.integer))
+    return isinstance(value, kind)
+
+
+# The planners a result names. `paper`: the method as published (the composed chain with gamma,
+# guidance only by the constraints given, candidates ranked by the product of Q along the chain).
+# `full`: the paper's method with the physical checks, repairs, refinement and rounds (the defaults).
+PRESETS: dict[str, dict] = {
+    "paper": {"alpha": 1.0, "constraints": [], "candidates": 16, "rounds": 1, "rank_checks": False, "rollout_check": False,
+              "refine": 0, "places_from_states": False, "grasps_on_handle": False},
+    "full": {},
+}
+PRESET_NOTES = {
+    "paper": "the published method: chained scores with gamma, guidance by the given constraints, ranked by Q alone",
+    "full": "the paper's method plus physical checks, rollout ranking, grasp and place repair, place refinement, up to 3 rounds",
+}
 
 
 @dataclass
@@ -232,13 +300,15 @@ def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, s
 def plan(
     scene: Scene,
     skeleton,
-    params: PlanParams = PlanParams(),
+    params: PlanParams | None = None,
     generator: torch.Generator | None = None,
     library: SkillLibrary | None = None,
     callback=None,
 ) -> Plan:
-    """Sample `params.candidates` chains for `skeleton` from `scene` and rank them by Q."""
+    """Sample `params.candidates` chains for `skeleton` from `scene` and rank them (the `full` preset
+    unless told otherwise)."""
     start_time = time.perf_counter()
+    params = params or PlanParams()
     library = library or SkillLibrary.load()
     generator = generator or torch.Generator().manual_seed(0)
     problem = build(scene, skeleton, params.link_gammas(len(tuple(skeleton))))
@@ -252,16 +322,18 @@ def plan(
 
     timings = {"sampling_s": 0.0}
     batches = []
+    checked = params.rank_checks or params.rounds > 1  # the checks are read only to rank or to stop drawing
     for _ in range(params.rounds):
         frames.append([])
-        batches.append(_assess(problem, _draw(problem, params, generator, library, record, timings), library, params.rollout_check))
+        x0 = _draw(problem, params, generator, library, record, timings)
+        batches.append(_assess(problem, x0, library, params.rollout_check, checked))
         if all_passed(batches[-1]["checks"]).any():
             break
     timings["rounds"] = len(batches)
     actions, states, scores = (np.concatenate([b[k] for b in batches]) for k in ("actions", "states", "scores"))
-    checks = {name: np.concatenate([b["checks"][name] for b in batches]) for name in batches[0]["checks"]}
+    checks = {name: np.concatenate([b["checks"][name] for b in batches]) for name in batches[0]["checks"]} if checked else None
     r_scores = np.concatenate([b["rollout_scores"] for b in batches]) if params.rollout_check else None
-    ranking = rank(scores, checks, r_scores)
+    ranking = rank(scores, checks if params.rank_checks else None, r_scores)
     best = ranking[0]
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
@@ -291,9 +363,9 @@ def _draw(problem: ChainProblem, params: PlanParams, generator: torch.Generator,
     return x0
 
 
-def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool) -> dict:
+def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool, checked: bool) -> dict:
     """What ranking reads of a batch of chains (N, D): their actions, states and Q scores, the rollout's
-    Q scores (when asked) and every physical check (`candidate_checks`)."""
+    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`; else none)."""
     N, K = x0.shape[0], problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
@@ -305,7 +377,7 @@ def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, roll
     # where a pull or push leaves things is the dynamics model's to say when it is asked: after the
     # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
     return {"actions": actions, "states": states, "scores": score_candidates(problem, x0, library), "rollout_scores": r_scores,
-            "checks": candidate_checks(problem.skeleton, problem.scene, actions, states, r_states)}
+            "checks": candidate_checks(problem.skeleton, problem.scene, actions, states, r_states) if checked else {}}
 
 
 def grasps_on_handle(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:

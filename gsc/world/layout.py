@@ -41,6 +41,8 @@ FRONT_OF_RACK_GAP = 0.05
 FRONT_OF_RACK_CLEARANCE = 0.03
 FRONT_OF_RACK_SPREAD = 0.04  # lateral spread (m) about the line to the rack's centre
 GAP = {"box": 0.05, "hook": 0.05, "rack": 0.10}
+REGIONS = ("workspace", "beyond", "pullable", "rack_workspace", "rack_beyond", "on_rack", "front_of_rack")
+RACK_REGIONS = ("on_rack", "front_of_rack")  # drawn relative to a rack placed before
 OBJECT_TRIES = 60
 SCENE_TRIES = 500
 

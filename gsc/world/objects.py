@@ -138,7 +138,11 @@ def catalogue_kind(name: str) -> str:
         return "box"
     if name in ("hook", "rack"):
         return name
-    raise KeyError(f"{name!r} is not one of the catalogue objects {sorted([*BOX_SIZES, 'hook', 'rack'])}")
+    raise KeyError(f"{name!r} is not one of the catalogue objects {catalogue_names()}")
+
+
+def catalogue_names() -> list[str]:
+    return sorted([*BOX_SIZES, "hook", "rack"])
 
 
 def catalogue_size(name: str) -> tuple[float, float, float]:

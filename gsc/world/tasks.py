@@ -1,19 +1,35 @@
-"""The paper's ten evaluation tasks, as data, and a seeded scene sampler.
+"""Tasks as data: the paper's ten (`assets/tasks/*.json`), the held-out skeleton suite
+(`assets/tasks/heldout/*.json`), and any other task file, with a seeded scene sampler.
 
-Each task names its objects with the region each is drawn from, the predicates a sampled scene
-must satisfy (rejection sampling draws until they all hold), the skeleton, and the goal
-predicates that decide success after execution.
+A task names its objects with the region each is drawn from, the predicates a sampled scene must
+satisfy (rejection sampling draws until they all hold), the skeleton, and the goal predicates that
+decide success after execution. `load_task` reads a file and refuses a malformed one with a
+`TaskError` that names the file and the field; `check_task` also draws a scene and validates the
+skeleton on it, so a task whose initial predicates no scene meets is refused before anything runs.
 """
 
 from __future__ import annotations
 
+import json
+import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from gsc.world.layout import sample_layout
+from gsc.world import objects as O
+from gsc.world import predicates as P
+from gsc.world.layout import REGIONS, RACK_REGIONS, SamplingError, sample_layout
 from gsc.world.scene import Scene
-from gsc.world.skeleton import Skeleton, parse
+from gsc.world.skeleton import Skeleton, SkeletonError, parse, validate
+
+TASK_ROOT = Path(__file__).resolve().parents[2] / "assets" / "tasks"
+FIELDS = ("name", "description", "objects", "initial", "skeleton", "goal")
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]*(/[a-z0-9_\-]+)*$")
+
+
+class TaskError(ValueError):
+    """A task that cannot be used, naming where (file and field) and why."""
 
 
 @dataclass(frozen=True)
@@ -29,144 +45,158 @@ class Task:
     def steps(self) -> Skeleton:
         return parse(self.skeleton)
 
+    def to_json(self) -> dict:
+        return {"name": self.name, "description": self.description,
+                "objects": [{"name": o, "region": r} for o, r in self.objects],
+                "initial": list(self.initial), "skeleton": list(self.skeleton), "goal": list(self.goal)}
 
-def _free(*names: str) -> tuple[str, ...]:
-    return tuple(f"free({n})" for n in names)
+    @staticmethod
+    def from_json(data, where: str = "task") -> "Task":
+        """A Task from its JSON object; TaskError naming `where` and the field for anything malformed."""
+        if not isinstance(data, dict):
+            raise TaskError(f"{where}: expected a JSON object with the fields {', '.join(FIELDS)}")
+        unknown = sorted(set(data) - set(FIELDS))
+        if unknown:
+            raise TaskError(f"{where}: unknown field(s) {', '.join(map(repr, unknown))} (known: {', '.join(FIELDS)})")
+        missing = [k for k in FIELDS if k not in data and k != "description"]
+        if missing:
+            raise TaskError(f"{where}: missing field(s) {', '.join(map(repr, missing))}")
+        name, description = data["name"], data.get("description", "")
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise TaskError(f"{where}.name: {name!r} is not a task name (lower-case letters, digits, '_', '-', parts joined by '/')")
+        if not isinstance(description, str):
+            raise TaskError(f"{where}.description: must be a string")
+        objects = _objects(data["objects"], f"{where}.objects")
+        names = {o for o, _ in objects} | {O.TABLE}
+        initial = _atoms(data["initial"], names, f"{where}.initial")
+        goal = _atoms(data["goal"], names, f"{where}.goal")
+        skeleton = _skeleton(data["skeleton"], names, f"{where}.skeleton")
+        return Task(name, description, objects, initial, skeleton, goal)
 
 
-def _pick_place(obj: str, target: str) -> tuple[str, str]:
-    return (f"pick({obj})", f"place({obj}, {target})")
+def _strings(value, where: str) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise TaskError(f"{where}: must be a list of strings")
+    return value
 
 
-TASKS: dict[str, Task] = {
-    t.name: t
-    for t in (
-        Task(
-            "hook_reach/1",
-            "A box beyond the workspace and a hook in it: pull the box in with the hook, then pick the box.",
-            (("hook", "workspace"), ("yellow_box", "beyond")),
-            ("beyondworkspace(yellow_box)", "inworkspace(hook)", *_free("hook", "yellow_box")),
-            ("pick(hook)", "pull(yellow_box, hook)", "place(hook, table)", "pick(yellow_box)"),
-            ("inhand(yellow_box)",),
-        ),
-        Task(
-            "hook_reach/2",
-            "The yellow box beyond the workspace, the blue box, hook and an empty rack in it: pull yellow in and put it on the rack.",
-            (("yellow_box", "beyond"), ("rack", "rack_workspace"), ("hook", "workspace"), ("blue_box", "workspace")),
-            (
-                "beyondworkspace(yellow_box)", "inworkspace(blue_box)", "inworkspace(hook)", "inworkspace(rack)",
-                "nonblocking(yellow_box, rack)", "nonblocking(yellow_box, blue_box)",
-                *_free("hook", "yellow_box", "blue_box", "rack"),
-            ),
-            ("pick(hook)", "pull(yellow_box, hook)", "place(hook, table)", *_pick_place("yellow_box", "rack")),
-            ("on(yellow_box, rack)",),
-        ),
-        Task(
-            "hook_reach/3",
-            "The red box beyond the workspace; the rack already holds yellow and blue: pull red in and add it to the rack without disturbing them.",
-            (
-                ("red_box", "beyond"), ("rack", "rack_workspace"), ("yellow_box", "on_rack"), ("blue_box", "on_rack"),
-                ("hook", "workspace"),
-            ),
-            (
-                "beyondworkspace(red_box)", "inworkspace(hook)", "inworkspace(rack)", "on(yellow_box, rack)",
-                "on(blue_box, rack)", "nonblocking(red_box, rack)", *_free("hook", "red_box"),
-            ),
-            ("pick(hook)", "pull(red_box, hook)", "place(hook, table)", *_pick_place("red_box", "rack")),
-            ("on(red_box, rack)", "on(yellow_box, rack)", "on(blue_box, rack)"),
-        ),
-        Task(
-            "constrained_packing/1",
-            "Three boxes in the workspace and the blue box already on the rack: put all three on the rack too.",
-            (("rack", "rack_workspace"), ("blue_box", "on_rack"), ("red_box", "workspace"), ("yellow_box", "workspace"), ("cyan_box", "workspace")),
-            ("on(blue_box, rack)", "inworkspace(rack)", *_free("red_box", "yellow_box", "cyan_box")),
-            (*_pick_place("red_box", "rack"), *_pick_place("yellow_box", "rack"), *_pick_place("cyan_box", "rack")),
-            ("on(blue_box, rack)", "on(red_box, rack)", "on(yellow_box, rack)", "on(cyan_box, rack)"),
-        ),
-        Task(
-            "constrained_packing/2",
-            "Three boxes in the workspace and an empty rack: put all three on the rack.",
-            (("rack", "rack_workspace"), ("red_box", "workspace"), ("yellow_box", "workspace"), ("cyan_box", "workspace")),
-            ("inworkspace(rack)", *_free("rack", "red_box", "yellow_box", "cyan_box")),
-            (*_pick_place("red_box", "rack"), *_pick_place("yellow_box", "rack"), *_pick_place("cyan_box", "rack")),
-            ("on(red_box, rack)", "on(yellow_box, rack)", "on(cyan_box, rack)"),
-        ),
-        Task(
-            "constrained_packing/3",
-            "Four boxes in the workspace and an empty rack: put all four on the rack.",
-            (
-                ("rack", "rack_workspace"), ("blue_box", "workspace"), ("red_box", "workspace"), ("yellow_box", "workspace"),
-                ("cyan_box", "workspace"),
-            ),
-            ("inworkspace(rack)", *_free("rack", "blue_box", "red_box", "yellow_box", "cyan_box")),
-            (
-                *_pick_place("blue_box", "rack"), *_pick_place("red_box", "rack"), *_pick_place("yellow_box", "rack"),
-                *_pick_place("cyan_box", "rack"),
-            ),
-            ("on(blue_box, rack)", "on(red_box, rack)", "on(yellow_box, rack)", "on(cyan_box, rack)"),
-        ),
-        Task(
-            "rearrangement_push/1",
-            "A box and the hook in the workspace, the rack beyond it: place the box where the hook can push it under the rack.",
-            (("rack", "rack_beyond"), ("hook", "workspace"), ("yellow_box", "workspace")),
-            ("beyondworkspace(rack)", "inworkspace(yellow_box)", "inworkspace(hook)", *_free("rack", "hook", "yellow_box")),
-            (*_pick_place("yellow_box", "table"), "pick(hook)", "push(yellow_box, hook, rack)"),
-            ("under(yellow_box, rack)",),
-        ),
-        Task(
-            "rearrangement_push/2",
-            "Three boxes and the hook in the workspace, yellow in front of the rack beyond it, red out of its way: move the hook and the cyan box, then push yellow under the rack.",
-            (("rack", "rack_beyond"), ("yellow_box", "front_of_rack"), ("hook", "workspace"), ("cyan_box", "workspace"), ("red_box", "workspace")),
-            (
-                "beyondworkspace(rack)", "inworkspace(hook)", "inworkspace(cyan_box)", "inworkspace(yellow_box)",
-                "infront(yellow_box, rack)", "nonblocking(yellow_box, red_box)",
-                *_free("hook", "cyan_box", "red_box"),
-            ),
-            (*_pick_place("hook", "table"), *_pick_place("cyan_box", "table"), "pick(hook)", "push(yellow_box, hook, rack)"),
-            ("under(yellow_box, rack)",),
-        ),
-        Task(
-            "rearrangement_push/3",
-            "Four boxes and the hook in the workspace, blue in front of the rack beyond it: move red, yellow and cyan, then push blue under the rack.",
-            (
-                ("rack", "rack_beyond"), ("blue_box", "front_of_rack"), ("hook", "workspace"), ("red_box", "workspace"),
-                ("yellow_box", "workspace"), ("cyan_box", "workspace"),
-            ),
-            (
-                "beyondworkspace(rack)", "inworkspace(hook)", "inworkspace(blue_box)", "inworkspace(red_box)",
-                "infront(blue_box, rack)",
-                "inworkspace(yellow_box)", "inworkspace(cyan_box)",
-                *_free("hook", "red_box", "yellow_box", "cyan_box"),
-            ),
-            (
-                *_pick_place("red_box", "table"), *_pick_place("yellow_box", "table"), *_pick_place("cyan_box", "table"),
-                "pick(hook)", "push(blue_box, hook, rack)",
-            ),
-            ("under(blue_box, rack)",),
-        ),
-        Task(
-            "rearrangement_push/4",
-            "A box beyond the workspace, the hook in it, the rack beyond: pull the box in, place it, then push it under the rack.",
-            (("yellow_box", "beyond"), ("rack", "rack_beyond"), ("hook", "workspace")),
-            (
-                "beyondworkspace(rack)", "beyondworkspace(yellow_box)", "inworkspace(hook)", "nonblocking(yellow_box, rack)",
-                *_free("rack", "hook", "yellow_box"),
-            ),
-            (
-                "pick(hook)", "pull(yellow_box, hook)", "place(hook, table)", *_pick_place("yellow_box", "table"),
-                "pick(hook)", "push(yellow_box, hook, rack)",
-            ),
-            ("under(yellow_box, rack)",),
-        ),
-    )
-}
+def _objects(value, where: str) -> tuple[tuple[str, str], ...]:
+    if not isinstance(value, list) or not value:
+        raise TaskError(f"{where}: must be a non-empty list of {{\"name\": ..., \"region\": ...}}")
+    out: list[tuple[str, str]] = []
+    for i, entry in enumerate(value):
+        at = f"{where}[{i}]"
+        if not isinstance(entry, dict) or set(entry) != {"name", "region"}:
+            raise TaskError(f"{at}: must be an object with exactly the fields 'name' and 'region'")
+        name, region = entry["name"], entry["region"]
+        try:
+            O.catalogue_kind(name)
+        except (KeyError, TypeError):
+            raise TaskError(f"{at}.name: unknown object {name!r} (known: {', '.join(O.catalogue_names())})") from None
+        if name in (o for o, _ in out):
+            raise TaskError(f"{at}.name: {name!r} is listed twice")
+        if region not in REGIONS:
+            raise TaskError(f"{at}.region: unknown region {region!r} (known: {', '.join(REGIONS)})")
+        if region in RACK_REGIONS and not any(O.catalogue_kind(o) == "rack" for o, _ in out):
+            raise TaskError(f"{at}.region: {region!r} needs the rack listed before {name!r}")
+        out.append((name, region))
+    return tuple(out)
+
+
+def _atoms(value, names: set[str], where: str) -> tuple[str, ...]:
+    atoms = _strings(value, where)
+    for i, atom in enumerate(atoms):
+        try:
+            _, _, args = P.parse(atom)
+        except ValueError as e:
+            raise TaskError(f"{where}[{i}]: {e}") from None
+        for a in args:
+            if a not in names:
+                raise TaskError(f"{where}[{i}]: {atom!r} names {a!r}, which is not one of the task's objects")
+    return tuple(atoms)
+
+
+def _skeleton(value, names: set[str], where: str) -> tuple[str, ...]:
+    steps = _strings(value, where)
+    if not steps:
+        raise TaskError(f"{where}: the skeleton is empty")
+    try:
+        parsed = parse(steps)
+    except SkeletonError as e:
+        raise TaskError(f"{where}[{e.index}]: {e.reason}") from None
+    for i, step in enumerate(parsed):
+        for a in step.args:
+            if a not in names:
+                raise TaskError(f"{where}[{i}]: {step} names {a!r}, which is not one of the task's objects")
+    return tuple(str(s) for s in parsed)
+
+
+def dumps(task: Task) -> str:
+    """The task file's text: one line per field, one per object (diffs stay readable)."""
+    doc = task.to_json()
+    lines = []
+    for key in FIELDS:
+        if key == "objects":
+            inner = ",\n".join(f"  {json.dumps(o)}" for o in doc[key])
+            lines.append(f' "{key}": [\n{inner}\n ]')
+        else:
+            lines.append(f' "{key}": {json.dumps(doc[key])}')
+    return "{\n" + ",\n".join(lines) + "\n}\n"
+
+
+def read_task(path: str | Path) -> Task:
+    """The task in the file at `path` (fields checked, nothing sampled); TaskError naming the file."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise TaskError(f"{path}: no such task file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise TaskError(f"{path}: unreadable ({e})") from None
+    except json.JSONDecodeError as e:
+        raise TaskError(f"{path}: not valid JSON ({e})") from None
+    return Task.from_json(data, str(path))
+
+
+def check_task(task: Task, seed: int = 0, where: str | None = None) -> Scene:
+    """A scene of the task drawn with `seed`, the skeleton validated on it; TaskError where the initial
+    predicates cannot be met or the skeleton cannot run from them."""
+    where = where or task.name
+    try:
+        scene = sample_scene(task, seed)
+    except SamplingError as e:
+        raise TaskError(f"{where}.initial: no scene met the initial predicates and regions ({e})") from None
+    try:
+        validate(task.skeleton, scene)
+    except SkeletonError as e:
+        at = f"[{e.index}]" if e.index is not None else ""
+        raise TaskError(f"{where}.skeleton{at}: {e.reason}") from None
+    return scene
+
+
+def load_task(path: str | Path) -> Task:
+    """A task file read and checked (`read_task`, then `check_task`): what `--task-file` takes."""
+    task = read_task(path)
+    check_task(task, where=str(path))
+    return task
+
+
+def _load_dir(directory: Path) -> dict[str, Task]:
+    tasks = [read_task(p) for p in sorted(directory.glob("*.json"))]
+    return {t.name: t for t in tasks}
+
+
+_ORDER = ("hook_reach", "constrained_packing", "rearrangement_push")  # the paper's order of the ten
+TASKS: dict[str, Task] = dict(sorted(_load_dir(TASK_ROOT).items(), key=lambda kv: (_ORDER.index(kv[0].split("/")[0]), kv[0])))
+HELDOUT: dict[str, Task] = _load_dir(TASK_ROOT / "heldout")
 
 
 def get(name: str) -> Task:
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise KeyError(f"unknown task {name!r} (known: {', '.join(TASKS)})") from None
+    """One of the ten tasks or of the held-out suite, by name."""
+    task = TASKS.get(name) or HELDOUT.get(name)
+    if task is None:
+        raise TaskError(f"unknown task {name!r} (known: {', '.join([*TASKS, *HELDOUT])}; or give a task file)")
+    return task
 
 
 def sample_scene(task: Task | str, seed: int) -> Scene:
