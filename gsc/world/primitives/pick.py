@@ -37,6 +37,16 @@ def width_across_fingers(size, yaw: float) -> float:
     return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
 
 
+def grasp_width(kind: str, size, yaw: float) -> float:
+    """The width a grasp at `yaw` (relative to the object) commands: that of the part the fingers close on,
+    the hook's handle (or head: both are cylinders of `HOOK_RADIUS`) or the box's side the flat fingers
+    square up against, the one nearer to across them; never beyond the open hand."""
+    if kind == "hook":
+        return 2 * O.HOOK_RADIUS
+    side = size[1] if abs(math.cos(yaw)) >= abs(math.sin(yaw)) else size[0]
+    return float(min(max(side, 0.0), MAX_WIDTH))
+
+
 def box_grasp_fits(size, yaw: float, at=(0.0, 0.0)) -> bool:
     """Whether the open fingers, closing through the point `at` (x, y in the box's frame), straddle
     the box at that yaw with half of `FINGER_CLEARANCE` to spare on either side, and their pads
@@ -116,7 +126,8 @@ class Pick(Primitive):
     def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
         grasp = self.grasp_pose(scene, args[0], physical)
         above = at_height(grasp, O.LIFT_Z)
-        width = width_across_fingers(scene.get(args[0]).size, physical[3])
+        o = scene.get(args[0])
+        width = grasp_width(o.kind, o.size, physical[3])
         cmds = [
             Gripper("open", MAX_WIDTH),
             *travel(scene, above),
