@@ -156,6 +156,12 @@ class Panda:
         return self._target
 
 
+def grasp_holds(commanded: float, closed: float) -> bool:
+    """Whether fingers that stopped at `closed` (m apart) hold what a grasp `commanded` wide asked for, as the
+    Franka hand judges it: width - epsilon_inner < closed < width + epsilon_outer."""
+    return commanded - GRASP_EPSILON_INNER < closed < commanded + GRASP_EPSILON_OUTER
+
+
 def canonical_gripper_yaw(yaw: float, azimuth: float) -> float:
     """Of the two tool yaws that grasp alike (the hand is symmetric under a half turn), the one that
     keeps joint 7 nearest the middle of its range for an arm pointing at `azimuth`."""
