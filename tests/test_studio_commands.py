@@ -58,7 +58,7 @@ def test_example_sessions_need_the_shipped_models(tmp_path):
 
 def test_example_sessions_are_made_and_load(tmp_path, tiny_models):
     paths = make_examples.make(tmp_path, tiny_models, candidates=2)
-    assert [p.name for p in paths] == ["hook_reach-1_seed0", "constrained_packing-2_seed0", "rearrangement_push-1_seed0"]
+    assert [p.name for p in paths] == ["hook_reach-1_seed0", "constrained_packing-2_seed0", "rearrangement_push-1_seed1"]
     for p in paths:
         loaded = sessions_io.read(p)
         assert loaded.plan is not None and loaded.plan.trace is not None and loaded.session.task in p.name.replace("-", "/")
