@@ -10,9 +10,9 @@ by step, each script's commands:
   end-effector frame (`inv(F_T_EE) * flange_to_tool`, F_T_EE read from the robot), so franky moves
   the tool point itself along the straight line. Its speed is the move's phase speed times the
   speed factor, as a relative dynamics factor.
-- `Gripper("open", w)`: `Gripper.move(w)`; `Gripper("grasp", w)`: `Gripper.grasp(w)` with the hand's
-  tolerances (`GRASP_EPSILON_INNER`, `GRASP_EPSILON_OUTER` in gsc.world.robot, which the simulator's grasp
-  honours too); a grasp whose fingers stop outside them fails the step.
+- `Gripper("open", w)`: `Gripper.move(w)`; `Gripper("grasp", w)`: `Gripper.grasp(w)` with the command's
+  tolerances (epsilon inner and outer, which the simulator's grasp honours too); a grasp whose fingers stop
+  outside them fails the step.
 
 Threads: every franky call runs on one of two daemon worker threads (arm, gripper) and is waited
 for with a deadline, so a robot that stops answering costs a `ConnectionLost` within seconds,
@@ -51,7 +51,7 @@ from gsc.execution.safety import DryRun, RobotCalibration, Violation, check_scri
 from gsc.execution.sim import check_plan
 from gsc.world.motion import TRANSIT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose
-from gsc.world.robot import GRASP_EPSILON_INNER, GRASP_EPSILON_OUTER, MAX_WIDTH
+from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import GRIPPER_OPEN, Scene
 from gsc.world.sim import REACH_TOL, TRANSIT_TOL, TableWorld
 from gsc.world.skeleton import Step
@@ -566,7 +566,7 @@ class FrankaExecutor(OwnsWorld):
         hand = self._gripper
         width = float(np.clip(cmd.width, 0.0, MAX_WIDTH))
         if cmd.action == "grasp":
-            job = lambda: hand.grasp(width, GRIPPER_SPEED, GRASP_FORCE, GRASP_EPSILON_INNER, GRASP_EPSILON_OUTER)  # noqa: E731
+            job = lambda: hand.grasp(width, GRIPPER_SPEED, GRASP_FORCE, cmd.epsilon_inner, cmd.epsilon_outer)  # noqa: E731
         else:
             job = lambda: hand.move(width, GRIPPER_SPEED)  # noqa: E731
         t0 = time.monotonic()

@@ -35,12 +35,23 @@ class Move:
         return self.speed or SPEED[self.phase]
 
 
+GRASP_EPSILON = 0.005  # m: franky's default tolerance of a grasp's width, either way
+
+
 @dataclass(frozen=True)
 class Gripper:
-    """Open the fingers to `width`, or close them on an object expected to be `width` wide."""
+    """Open the fingers to `width`, or close them on a part expected to be `width` wide. The grasp holds when
+    the fingers stop within (width - epsilon_inner, width + epsilon_outer): the tolerances franky's
+    Gripper.grasp takes, which the simulator's hand honours too."""
 
     action: str  # "open" | "grasp"
     width: float
+    epsilon_inner: float = GRASP_EPSILON
+    epsilon_outer: float = GRASP_EPSILON
+
+    def holds(self, closed: float) -> bool:
+        """Whether fingers that stopped `closed` m apart hold what this grasp asked for."""
+        return self.width - self.epsilon_inner < closed < self.width + self.epsilon_outer
 
 
 Command = Move | Gripper
@@ -60,6 +71,8 @@ class MotionScript:
         for c in self.commands:
             if isinstance(c, Move):
                 out.append({"move": c.pose.to_json(), "phase": c.phase, "speed": c.velocity})
+            elif c.action == "grasp":
+                out.append({"gripper": c.action, "width": c.width, "epsilon_inner": c.epsilon_inner, "epsilon_outer": c.epsilon_outer})
             else:
                 out.append({"gripper": c.action, "width": c.width})
         return {"primitive": self.primitive, "args": list(self.args), "commands": out}
@@ -75,7 +88,8 @@ class MotionScript:
                     pose = Pose.make(c["move"]["position"], c["move"]["orientation"])
                     cmds.append(Move(pose, c["phase"], float(c["speed"])))
                 elif c.get("gripper") in ("open", "grasp"):
-                    cmds.append(Gripper(c["gripper"], float(c["width"])))
+                    cmds.append(Gripper(c["gripper"], float(c["width"]), float(c.get("epsilon_inner", GRASP_EPSILON)),
+                                        float(c.get("epsilon_outer", GRASP_EPSILON))))
                 else:
                     raise ValueError(f"commands[{i}]: neither a move nor a gripper command: {c!r}")
             return MotionScript(str(data["primitive"]), tuple(data["args"]), tuple(cmds))

@@ -37,10 +37,6 @@ UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
 FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 FINGER_FORCE = 40.0
 MAX_WIDTH = 0.08
-# A grasp holds when the fingers, closed until they stop, are at most this much narrower or wider than the
-# width commanded (the part's): the tolerances franky's Gripper.grasp takes, the same in the simulator.
-GRASP_EPSILON_INNER = 0.005
-GRASP_EPSILON_OUTER = 0.005
 MAX_JOINT_SPEED = 1.0  # rad/s: where a move's joint path asks more of a joint, that stretch is taken more slowly
 CONTROL_EVERY = 2
 POSITION_GAIN = 1.0  # PyBullet's position-motor gains; softer gains let the tool lag by centimetres
@@ -154,12 +150,6 @@ class Panda:
     @property
     def target(self) -> np.ndarray:
         return self._target
-
-
-def grasp_holds(commanded: float, closed: float) -> bool:
-    """Whether fingers that stopped at `closed` (m apart) hold what a grasp `commanded` wide asked for, as the
-    Franka hand judges it: width - epsilon_inner < closed < width + epsilon_outer."""
-    return commanded - GRASP_EPSILON_INNER < closed < commanded + GRASP_EPSILON_OUTER
 
 
 def canonical_gripper_yaw(yaw: float, azimuth: float) -> float:

@@ -14,9 +14,9 @@ import numpy as np
 import pybullet as pb
 
 from gsc.world import objects as O
-from gsc.world.motion import Move, MotionScript
+from gsc.world.motion import Gripper, Move, MotionScript
 from gsc.world.poses import Pose, angle_between, from_pybullet, to_pybullet
-from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, MAX_JOINT_SPEED, Panda, grasp_holds
+from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, MAX_JOINT_SPEED, Panda
 from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, WORLD_EXTENT, Grasp, Scene, SceneObject
 
 HZ = 240
@@ -263,7 +263,7 @@ class TableWorld:
             if isinstance(cmd, Move):
                 self._move(cmd, record)
             elif cmd.action == "grasp":
-                self._grasp(cmd.width, record)
+                self._grasp(cmd, record)
             else:
                 self._open(cmd.width, record)
         return record
@@ -308,10 +308,10 @@ class TableWorld:
             along = np.concatenate([[0.0]] + [np.linspace(a, b, n + 1)[1:] for a, b, n in zip(along[:-1], along[1:], cuts)])
         return path
 
-    def _grasp(self, expected: float, record: Record) -> None:
+    def _grasp(self, cmd: Gripper, record: Record) -> None:
         """Close the fingers until they stop, as the Franka hand does, and hold what both touch, but only
-        where they stopped within the hand's tolerance of the `expected` width (`grasp_holds`): a grasp
-        the real hand would report failed fails here too."""
+        where they stopped within the grasp's tolerances (`Gripper.holds`): a grasp the real hand would
+        report failed fails here too."""
         self.robot.grip(0.0)
         self.step(int(0.3 * HZ), record, "grasp")
         width = self.robot.width()
@@ -327,9 +327,9 @@ class TableWorld:
             name = self.name_of(body)
             if name not in self._bodies or self._bodies[name][0][0] == "rack":
                 record.grasp_failure = f"the fingers closed on {name}, which cannot be held"
-            elif not grasp_holds(expected, width):
-                record.grasp_failure = (f"the fingers stopped {width * 100:.1f} cm apart on {name}, "
-                                        f"outside the hand's tolerance of the {expected * 100:.1f} cm commanded")
+            elif not cmd.holds(width):
+                record.grasp_failure = (f"the fingers stopped {width * 100:.1f} cm apart on {name}, outside the "
+                                        f"{(cmd.width - cmd.epsilon_inner) * 100:.1f}-{(cmd.width + cmd.epsilon_outer) * 100:.1f} cm the grasp expects")
             else:
                 self.robot.grip(width, force=20.0)  # hold at the width they closed to: squeezing harder pushes it out
                 self._attach_body(name)

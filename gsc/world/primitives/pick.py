@@ -14,7 +14,7 @@ import numpy as np
 from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
+from gsc.world.motion import APPROACH, GRASP_EPSILON, RETREAT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose, heading, top_down
 from gsc.world.primitives.base import Primitive, at_height, travel
 from gsc.world.robot import MAX_WIDTH, canonical_gripper_yaw
@@ -37,14 +37,20 @@ def width_across_fingers(size, yaw: float) -> float:
     return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
 
 
-def grasp_width(kind: str, size, yaw: float) -> float:
-    """The width a grasp at `yaw` (relative to the object) commands: that of the part the fingers close on,
-    the hook's handle (or head: both are cylinders of `HOOK_RADIUS`) or the box's side the flat fingers
-    square up against, the one nearer to across them; never beyond the open hand."""
+def grasp_command(kind: str, size, yaw: float) -> Gripper:
+    """The grasp a pick at `yaw` (relative to the object) commands: the width of the part between the
+    fingers (within the open hand) and the tolerances of holding it. The hook's handle and head are
+    cylinders of `HOOK_RADIUS`. A squeezed box turns towards the side its width across the fingers
+    decreases to (not always the side nearer to across: the red box at 50 degrees turns to its 5.5 cm),
+    but fingers that grip may stop it part-way: from its narrower side to its width across the fingers
+    at that yaw, it is the box held."""
     if kind == "hook":
-        return 2 * O.HOOK_RADIUS
-    side = size[1] if abs(math.cos(yaw)) >= abs(math.sin(yaw)) else size[0]
-    return float(min(max(side, 0.0), MAX_WIDTH))
+        return Gripper("grasp", 2 * O.HOOK_RADIUS)
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    side = size[1] if s * size[1] <= c * size[0] else size[0]  # where |c| sy + |s| sx falls to: yaw 0 or pi/2
+    width = min(max(side, 0.0), MAX_WIDTH)
+    narrowest, widest = min(size[0], size[1], width), min(max(width_across_fingers(size, yaw), width), MAX_WIDTH)
+    return Gripper("grasp", width, width - narrowest + GRASP_EPSILON, widest - width + GRASP_EPSILON)
 
 
 def box_grasp_fits(size, yaw: float, at=(0.0, 0.0)) -> bool:
@@ -127,12 +133,11 @@ class Pick(Primitive):
         grasp = self.grasp_pose(scene, args[0], physical)
         above = at_height(grasp, O.LIFT_Z)
         o = scene.get(args[0])
-        width = grasp_width(o.kind, o.size, physical[3])
         cmds = [
             Gripper("open", MAX_WIDTH),
             *travel(scene, above),
             Move(grasp, APPROACH),
-            Gripper("grasp", width),
+            grasp_command(o.kind, o.size, physical[3]),
             Move(above, RETREAT),
         ]
         return MotionScript(self.name, tuple(args), tuple(cmds))
