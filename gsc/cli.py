@@ -1,4 +1,8 @@
-"""The `gsc` command line: thin wrappers that parse arguments, build a config and call the library."""
+"""The `gsc` command line: thin wrappers that parse arguments, build a config and call the library.
+
+A user's mistake (a bad flag value, plan JSON, task file, session or checkpoint) prints one
+`error: ...` line and exits with 2; settings are checked before any worker starts.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,29 @@ from pathlib import Path
 PRECISIONS = ("fp32", "bf16")  # the keys of gsc.models.library.PRECISIONS (the CLI imports torch only for a command)
 LOOP_MODES = ("replan", "open", "blind")  # gsc.eval.evaluate.LOOP_MODES, for the same reason
 PRECISION_HELP = "the score networks' (default: bf16 where the CPU has native bf16, else fp32)"
+PRESETS = ("full", "paper")  # the keys of gsc.planning.planner.PRESETS
+SPLITS = ("dev", "test")  # the keys of gsc.eval.evaluate.SPLITS
+
+
+class UsageError(ValueError):
+    """A command-line value that cannot be used (printed as one `error:` line, exit code 2)."""
+
+
+def _json_arg(text: str | None, flag: str) -> dict:
+    """A JSON object given on the command line, or {}."""
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UsageError(f"{flag}: not valid JSON ({e.msg} at character {e.pos}): {text}") from None
+    if not isinstance(value, dict):
+        raise UsageError(f"{flag}: expected a JSON object like '{{\"gamma\": 0.5}}', got {text}")
+    return value
+
+
+def _names(text: str | None) -> tuple[str, ...] | None:
+    return None if text is None else tuple(t.strip() for t in text.split(",") if t.strip())
 
 
 def _write_json(path: str | None, payload: dict) -> None:
@@ -32,9 +59,9 @@ def _world_demo(args: argparse.Namespace) -> int:
 def _world_check(args: argparse.Namespace) -> int:
     from gsc.world.check import CheckConfig, run_check
 
-    tasks = None if args.tasks is None else tuple(t.strip() for t in args.tasks.split(",") if t.strip())
+    tasks, files = _names(args.tasks), _names(args.task_file) or ()
     report = run_check(CheckConfig(seeds=args.seeds, oracle_seeds=args.oracle_seeds, seed=args.seed, tasks=tasks,
-                                   primitives=tasks is None))
+                                   task_files=files, primitives=tasks is None and not files))
     _write_json(args.json, report)
     return 0
 
@@ -49,7 +76,8 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--seeds", type=int, default=100, help="scenes per primitive and seeds per task sampler")
     check.add_argument("--oracle-seeds", type=int, default=20, help="seeds per task for the oracle")
     check.add_argument("--seed", type=int, default=0)
-    check.add_argument("--tasks", default=None, help="comma-separated: check only these tasks, not the primitives")
+    check.add_argument("--tasks", default=None, help="comma-separated: check only these tasks (the ten or heldout/NAME), not the primitives")
+    check.add_argument("--task-file", default=None, help="comma-separated task files: check these tasks, not the primitives")
     check.add_argument("--json", default=None)
     check.set_defaults(func=_world_check)
 
@@ -123,7 +151,8 @@ def _models_check(args: argparse.Namespace) -> int:
     skills = tuple(args.skills.split(",")) if args.skills else ModelsCheckConfig().skills
     guidance = {} if args.start_guidance is None else {"start_guidance": args.start_guidance}
     config = ModelsCheckConfig(scenes=args.scenes, skills=skills, sampler=args.sampler, steps=args.steps, models=args.models,
-                              precision=args.precision, corrector=args.corrector, scene_set=args.scene_set, **guidance)
+                              precision=args.precision, corrector=args.corrector, scene_set=args.scene_set, preset=args.preset,
+                              **guidance)
     _write_json(args.json, run_models_check(config))
     return 0
 
@@ -139,6 +168,8 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--start-guidance", type=float, default=None, metavar="W",
                        help="classifier-free guidance on the start state, weight W (default 2; 0: none, as plans)")
     check.add_argument("--scene-set", type=int, default=0, help="which held-out scenes (default 0; 1, 2, ...: further disjoint sets)")
+    check.add_argument("--preset", default=None, choices=PRESETS,
+                       help="plan each sample with this planner preset (default: the model's own sample, no repair)")
     check.add_argument("--models", default=None, help="checkpoint root (default: the shipped models)")
     check.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     check.add_argument("--json", default=None)
@@ -150,14 +181,14 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
 
 def _eval(args: argparse.Namespace) -> int:
     from gsc.eval.evaluate import EvalConfig, evaluate
-
-    plan = json.loads(args.plan) if args.plan else {}
-    cem = json.loads(args.cem) if args.cem else {}
-    config = EvalConfig(task=args.task, planner=args.planner, trials=args.trials, workers=args.workers, seed=args.seed,
-                        out=args.out, best_of=args.best_of, plan=plan, cem=cem, models=args.models,
-                        precision=args.precision, closed_loop=args.closed_loop, perturb_after=args.perturb_after)
     from gsc.runner import make_runner
 
+    if args.task is None and args.task_file is None:
+        raise UsageError("give --task NAME or --task-file FILE")
+    config = EvalConfig(task=args.task, task_file=args.task_file, planner=args.planner, preset=args.preset, split=args.split,
+                        trials=args.trials, workers=args.workers, seed=args.seed, out=args.out, best_of=args.best_of,
+                        plan=_json_arg(args.plan, "--plan"), cem=_json_arg(args.cem, "--cem"), models=args.models,
+                        precision=args.precision, closed_loop=args.closed_loop, perturb_after=args.perturb_after)
     _write_json(None, evaluate(config, runner=make_runner(args.workers, args.ray))["summary"])
     return 0
 
@@ -166,25 +197,38 @@ def _study(args: argparse.Namespace) -> int:
     from gsc.eval.evaluate import EvalConfig
     from gsc.eval.studies import STUDIES
     from gsc.runner import make_runner
+    from gsc.world.tasks import get
 
-    base = EvalConfig(task="hook_reach/1", trials=args.trials, workers=args.workers, seed=args.seed, best_of=args.best_of,
-                      plan=json.loads(args.plan) if args.plan else {}, cem=json.loads(args.cem) if args.cem else {},
+    base = EvalConfig(task="hook_reach/1", preset=args.preset, split=args.split, trials=args.trials, workers=args.workers,
+                      seed=args.seed, best_of=args.best_of, plan=_json_arg(args.plan, "--plan"), cem=_json_arg(args.cem, "--cem"),
                       models=args.models, precision=args.precision)
-    runner = make_runner(args.workers, args.ray)
     kwargs = {}
+    if args.name in ("main", "heldout"):
+        kwargs["presets"] = _names(args.presets)
+        for preset in kwargs["presets"]:
+            EvalConfig(task="hook_reach/1", preset=preset, plan=base.plan)  # a bad preset or plan fails before any trial
     if args.name == "main":
-        from gsc.world.tasks import TASKS
-
-        kwargs["tasks"] = tuple(args.tasks.split(",")) if args.tasks else tuple(TASKS)
-        kwargs["planners"] = tuple(args.planners.split(","))
-    _write_json(None, STUDIES[args.name](base, Path(args.results), runner=runner, **kwargs))
+        kwargs["tasks"] = _names(args.tasks) or tuple(_default_tasks())
+        for task in kwargs["tasks"]:
+            get(task)
+        kwargs["planners"] = _names(args.planners)
+        for planner in kwargs["planners"]:
+            EvalConfig(task="hook_reach/1", planner=planner, cem=base.cem)
+    root = Path(args.results) / (base.split or f"seed_{base.seed}")
+    _write_json(None, STUDIES[args.name](base, root, runner=make_runner(args.workers, args.ray), **kwargs))
     return 0
+
+
+def _default_tasks():
+    from gsc.world.tasks import TASKS
+
+    return TASKS
 
 
 def _report(args: argparse.Namespace) -> int:
     from gsc.eval.report import build, markdown
 
-    print(markdown(build(args.results)))
+    print(markdown(build(args.results, args.split)))
     return 0
 
 
@@ -200,12 +244,15 @@ def _bench_sampler(args: argparse.Namespace) -> int:
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a planner on a task in the simulator")
-    p.add_argument("--task", required=True)
+    p.add_argument("--task", default=None, help="one of the ten tasks or heldout/NAME")
+    p.add_argument("--task-file", default=None, help="a task file (assets/tasks/*.json has the ten)")
     p.add_argument("--planner", default="gsc", choices=["gsc", "random_cem", "policy_cem", "oracle"])
+    p.add_argument("--preset", default="full", choices=PRESETS, help="GSC's settings (default full); --plan goes on top")
+    p.add_argument("--split", default=None, choices=SPLITS, help="dev (seed 0, the default) or test (report only)")
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None)
+    p.add_argument("--seed", type=int, default=None, help="trial seeds of your own instead of a split's")
+    p.add_argument("--out", default=None, help="the result file; a run stopped half-way resumes from it")
     p.add_argument("--best-of", type=int, default=5)
     p.add_argument("--plan", default=None, help='GSC parameters as JSON, e.g. \'{"gamma": 0.5, "candidates": 32}\'')
     p.add_argument("--cem", default=None, help="CEM parameters as JSON")
@@ -216,11 +263,14 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                    help="execute-monitor-replan, or its baselines: open loop, or blind (the rehearsed motions replayed)")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
     p.set_defaults(func=_eval)
-    st = sub.add_parser("study", help="an evaluation campaign: main table, constraints, gamma, closed loop")
-    st.add_argument("name", choices=["main", "constraints", "gamma", "closed_loop"])
+    st = sub.add_parser("study", help="an evaluation campaign: main table, held-out suite, constraints, gamma, closed loop")
+    st.add_argument("name", choices=["main", "heldout", "constraints", "gamma", "closed_loop"])
+    st.add_argument("--split", default=None, choices=SPLITS, help="dev (the default) or test; results go under RESULTS/SPLIT")
+    st.add_argument("--preset", default="full", choices=PRESETS, help="GSC's settings where the study does not set them")
+    st.add_argument("--presets", default="full,paper", help="main, heldout: the GSC presets to run (comma-separated)")
     st.add_argument("--trials", type=int, default=100)
     st.add_argument("--workers", type=int, default=1)
-    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--seed", type=int, default=None, help="trial seeds of your own instead of a split's")
     st.add_argument("--best-of", type=int, default=5)
     st.add_argument("--plan", default=None, help="GSC parameters as JSON")
     st.add_argument("--cem", default=None, help="CEM parameters as JSON")
@@ -231,8 +281,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     st.add_argument("--ray", default=None)
     st.set_defaults(func=_study)
-    r = sub.add_parser("report", help="results -> markdown table, summary.json and a bar chart")
+    r = sub.add_parser("report", help="results -> markdown tables, summary.json, failures and a bar chart")
     r.add_argument("--results", default="docs/results")
+    r.add_argument("--split", default="test", choices=SPLITS)
     r.set_defaults(func=_report)
     bench = sub.add_parser("bench", help="speed benchmarks").add_subparsers(dest="bench_cmd", required=True)
     b = bench.add_parser("sampler", help="planner speed, side by side with the official structure")
@@ -279,9 +330,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def user_errors() -> tuple[type[Exception], ...]:
+    """The exceptions that mean bad input, not a bug: printed as one line."""
+    from gsc.eval.evaluate import EvalError
+    from gsc.models.checkpoint import CheckpointError
+    from gsc.planning.planner import PlanningError
+    from gsc.session import SessionError
+    from gsc.world.scene import SceneError
+    from gsc.world.skeleton import SkeletonError
+    from gsc.world.tasks import TaskError
+
+    return UsageError, EvalError, TaskError, PlanningError, SessionError, CheckpointError, SceneError, SkeletonError
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

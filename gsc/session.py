@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import re
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -135,7 +136,7 @@ def _load_arrays(directory: Path, doc: dict, K: int) -> dict[str, np.ndarray]:
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise SessionError(f"{path}: the session has a plan but its arrays are missing") from None
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
         raise SessionError(f"{path}: unreadable ({e})") from None
     missing = [k for k in ARRAYS if k not in arrays]
     if missing:

@@ -27,10 +27,10 @@ import torch
 
 from gsc.eval.evaluate import EvalConfig, task_library
 from gsc.execution.sim import SimExecutor
-from gsc.planning.planner import PlanParams, plan
+from gsc.planning.planner import plan
 from gsc.world import predicates as P
 from gsc.world.sim import TableWorld
-from gsc.world.tasks import get, sample_scene
+from gsc.world.tasks import sample_scene
 
 COLOURS = {"red_box": "#d62728", "yellow_box": "#e6b800", "blue_box": "#1f77b4", "cyan_box": "#17becf",
            "hook": "#555555", "rack": "#8c564b"}
@@ -51,11 +51,11 @@ def choose(results: dict[float, dict]) -> dict[str, dict]:
 
 def replay(config: EvalConfig, trial: dict):
     """(the scene, the plan, the execution result) of one trial, planned again from its seed."""
-    task = get(config.task)
+    task = config.task_spec()
     scene = sample_scene(task, trial["seed"])
     library = task_library(config, task)
     with TableWorld() as world:
-        p = plan(scene, task.skeleton, PlanParams(**config.plan), torch.Generator().manual_seed(trial["seed"]), library)
+        p = plan(scene, task.skeleton, config.params(), torch.Generator().manual_seed(trial["seed"]), library)
         return scene, p, SimExecutor(world).run(scene, p.skeleton, p.actions)
 
 
@@ -112,7 +112,8 @@ def make_examples(base: EvalConfig, files: dict[str, dict[float, Path]], out_dir
                 chosen[kind] = (task, gamma, trial, results[gamma]["config"])
     drawn, summary = {}, {}
     for kind, (task, gamma, trial, recorded) in chosen.items():
-        config = replace(base, task=task, plan={**recorded["plan"]}, precision=recorded["precision"])
+        config = replace(base, task=task, task_file=None, preset=recorded["preset"], plan={**recorded["plan"]},
+                         precision=recorded["precision"])
         scene, p, result = replay(config, trial)
         drawn[kind] = (task, gamma, trial, (scene, p, result))
         summary[kind] = {"task": task, "gamma": gamma, "trial": trial["trial"], "seed": trial["seed"],

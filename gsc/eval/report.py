@@ -1,8 +1,10 @@
-"""`gsc report`: evaluation results -> a markdown table, `summary.json` and a bar chart.
+"""`gsc report`: result files -> the tables, `summary.json`, a failure breakdown and a bar chart.
 
-Results live in `RESULTS/<task with '/' as '_'>/<planner>.json` (what `gsc eval --out` writes).
-The table puts the paper's figures (its tables 1 and 2; GSC on constrained packing is the
-paper's with-guidance row) beside ours.
+Results live in `RESULTS/<split>/<task with '/' as '_'>/<label>.json` (what `gsc study` writes;
+`gsc_full.json`, `gsc_paper.json`, `random_cem.json`, `policy_cem.json`, `policy_shooting.json`).
+The main table puts the paper's figures (its tables 1 and 2; GSC on constrained packing is the
+paper's with-guidance row) beside ours; the held-out suite has a table of its own. A column with no
+result file yet is marked pending.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from gsc.world.tasks import TASKS
+from gsc.world.tasks import HELDOUT, TASKS
 
 PAPER = {
     "hook_reach/1": {"random_cem": 0.54, "policy_cem": 0.88, "gsc": 0.84},
@@ -23,40 +25,94 @@ PAPER = {
     "constrained_packing/2": {"random_cem": 0.45, "policy_cem": 0.68, "gsc": 1.00},
     "constrained_packing/3": {"random_cem": 0.10, "policy_cem": 0.20, "gsc": 1.00},
 }
-COLUMNS = (("gsc", "GSC single-shot"), ("gsc_best_of_k", "GSC best-of-k"), ("random_cem", "Random CEM"), ("policy_cem", "Policy CEM"), ("oracle", "oracle"))
+# summary key -> (result file label, what of its summary)
+SOURCES = {
+    "full": ("gsc_full", "success"), "full_best_of_k": ("gsc_full", "best_of_k_success"),
+    "paper": ("gsc_paper", "success"), "paper_best_of_k": ("gsc_paper", "best_of_k_success"),
+    "random_cem": ("random_cem", "success"), "policy_cem": ("policy_cem", "success"),
+    "policy_shooting": ("policy_shooting", "success"),
+}
+MAIN_COLUMNS = (("full", "GSC full"), ("full_best_of_k", "full best-of-5"), ("paper", "GSC paper"),
+                ("paper_best_of_k", "paper best-of-5"), ("random_cem", "Random CEM"), ("policy_cem", "Policy CEM"),
+                ("policy_shooting", "policy shooting"))
+HELDOUT_COLUMNS = MAIN_COLUMNS[:4]
 
 
 def task_dir(root: Path, task: str) -> Path:
     return Path(root) / task.replace("/", "_")
 
 
-def collect_summary(root: str | Path) -> dict:
-    tasks: dict = {}
-    for task in TASKS:
-        row: dict = {}
-        for planner in ("gsc", "random_cem", "policy_cem", "oracle"):
-            path = task_dir(Path(root), task) / f"{planner}.json"
-            if not path.exists():
-                continue
-            s = json.loads(path.read_text())["summary"]
-            row[planner] = s["success"]
-            if planner == "gsc":
-                row["gsc_best_of_k"] = s["best_of_k_success"]
-            row.setdefault("trials", s["trials"])
-            row[f"{planner}_trials"] = s["trials"]
-        if row:
-            tasks[task] = row
-    return {"tasks": tasks}
+def _load(root: Path, task: str, name: str) -> dict | None:
+    path = task_dir(root, task) / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def task_row(root: Path, task: str, split: str) -> dict:
+    """One task's figures from its result files under `root` (the split's folder)."""
+    row: dict = {"split": split}
+    for key, (name, field) in SOURCES.items():
+        result = _load(root, task, name)
+        if result is not None and field in result["summary"]:
+            row[key] = result["summary"][field]
+            row.setdefault("trials", result["summary"]["trials"])
+            row[f"{key}_trials"] = result["summary"]["trials"]
+            row[f"{name}_planning_s"] = round(result["summary"]["planning_s_mean"], 2)
+    return row
+
+
+def collect_summary(root: str | Path, split: str = "test") -> dict:
+    base = Path(root) / split
+    rows = {task: task_row(base, task, split) for task in (*TASKS, *HELDOUT)}
+    return {"split": split, "tasks": {t: r for t, r in rows.items() if len(r) > 1}, "heldout": [t for t in HELDOUT if len(rows[t]) > 1]}
+
+
+def _cell(row: dict, key: str) -> str:
+    return f"{row[key]:.2f}" if key in row else "pending"
 
 
 def markdown(summary: dict) -> str:
-    head = "| task | " + " | ".join(label for _, label in COLUMNS) + " | paper GSC | paper Policy CEM | paper Random CEM | trials |"
-    lines = [head, "|" + "---|" * (len(COLUMNS) + 5)]
+    """The main table (the ten tasks, with the paper's figures) and the held-out suite's table."""
+    head = "| task | " + " | ".join(label for _, label in MAIN_COLUMNS) + " | paper's GSC | paper's Policy CEM | paper's Random CEM | trials |"
+    lines = [f"Split: {summary['split']}. Single-shot unless it says best-of-5.", "", head, "|" + "---|" * (len(MAIN_COLUMNS) + 5)]
     for task, row in summary["tasks"].items():
-        cells = [f"{row[k]:.2f}" if k in row else "-" for k, _ in COLUMNS]
+        if task in summary["heldout"]:
+            continue
         paper = PAPER.get(task, {})
         ref = [f"{paper[k]:.2f}" if k in paper else "-" for k in ("gsc", "policy_cem", "random_cem")]
-        lines.append(f"| {task} | " + " | ".join(cells + ref) + f" | {row.get('trials', '-')} |")
+        lines.append(f"| {task} | " + " | ".join([_cell(row, k) for k, _ in MAIN_COLUMNS] + ref) + f" | {row.get('trials', '-')} |")
+    if summary["heldout"]:
+        lines += ["", "Held-out skeletons (assets/tasks/heldout/):", "",
+                  "| task | steps | " + " | ".join(label for _, label in HELDOUT_COLUMNS) + " | trials |",
+                  "|" + "---|" * (len(HELDOUT_COLUMNS) + 3)]
+        for task in summary["heldout"]:
+            row = summary["tasks"][task]
+            lines.append(f"| {task} | {len(HELDOUT[task].skeleton)} | " + " | ".join(_cell(row, k) for k, _ in HELDOUT_COLUMNS)
+                         + f" | {row.get('trials', '-')} |")
+    return "\n".join(lines) + "\n"
+
+
+def failures_markdown(root: str | Path, split: str = "test", top: int = 4) -> str:
+    """Per task, each GSC preset's most frequent failures (step, primitive, cause), and for each how
+    often its chosen chain failed a physical check and how that chain then fared."""
+    base = Path(root) / split
+    lines = [f"# Failures by cause ({split} split)", "",
+             "Per task and preset: the most frequent failures (step, primitive and cause, of the trials), and of the chosen",
+             "chains how many failed at least one physical check (gsc.planning.feasibility; for `paper` computed after",
+             "planning on the chosen chain alone) with their success rate, beside the success rate of those that passed all.",
+             ""]
+    for task in (*TASKS, *HELDOUT):
+        for preset in ("full", "paper"):
+            result = _load(base, task, f"gsc_{preset}")
+            if result is None:
+                continue
+            s, trials = result["summary"], result["trials"]
+            flagged = [t for t in trials if any(v < 1.0 for v in t.get("chosen_checks", {}).values())]
+            clean = [t for t in trials if t not in flagged]
+            rate = lambda ts: f"{sum(t['success'] for t in ts)}/{len(ts)}" if ts else "-"  # noqa: E731
+            causes = "; ".join(f"{k} ({v})" for k, v in list(s["failures"].items())[:top]) or "none"
+            lines.append(f"- **{task}**, `{preset}`: {s['success']:.2f} single-shot, {s['best_of_k_success']:.2f} best-of-"
+                         f"{s['best_of']}; chosen chains failing a check {len(flagged)} (succeeded {rate(flagged)}), passing all "
+                         f"{len(clean)} (succeeded {rate(clean)}). Failures: {causes}.")
     return "\n".join(lines) + "\n"
 
 
@@ -68,17 +124,17 @@ def plot(summary: dict, path: Path) -> None:
     import numpy as np
 
     tasks = list(summary["tasks"])
-    keys = [k for k, _ in COLUMNS if any(k in summary["tasks"][t] for t in tasks)]
-    fig, ax = plt.subplots(figsize=(max(8, 1.2 * len(tasks)), 4))
+    keys = [k for k, _ in MAIN_COLUMNS if any(k in summary["tasks"][t] for t in tasks) and "best_of" not in k]
+    fig, ax = plt.subplots(figsize=(max(8, 0.9 * len(tasks)), 4))
     width = 0.8 / (len(keys) + 1)
     x = np.arange(len(tasks))
     for j, key in enumerate(keys):
-        ax.bar(x + j * width, [summary["tasks"][t].get(key, 0.0) for t in tasks], width, label=dict(COLUMNS)[key])
+        ax.bar(x + j * width, [summary["tasks"][t].get(key, 0.0) for t in tasks], width, label=dict(MAIN_COLUMNS)[key])
     ax.scatter(x + width * (len(keys) - 1) / 2, [PAPER.get(t, {}).get("gsc", np.nan) for t in tasks], marker="_", s=400,
-               color="black", label="paper GSC", zorder=3)
+               color="black", label="paper's GSC", zorder=3)
     ax.set_xticks(x + width * (len(keys) - 1) / 2)
-    ax.set_xticklabels([t.replace("_", " ").replace("/", "\n") for t in tasks], fontsize=8)
-    ax.set_ylabel("success rate")
+    ax.set_xticklabels([t.replace("_", " ").replace("/", "\n") for t in tasks], fontsize=7)
+    ax.set_ylabel(f"success rate ({summary['split']} split, single-shot)")
     ax.set_ylim(0, 1.05)
     ax.legend(fontsize=7, ncol=3)
     fig.tight_layout()
@@ -86,11 +142,19 @@ def plot(summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def build(root: str | Path = "docs/results") -> dict:
+def build(root: str | Path = "docs/results", split: str = "test") -> dict:
+    """Write `<root>/<split>/summary.json`, `table.md`, `failures.md` and `success.png`; the test split's
+    summary is also `<root>/summary.json`, the headline."""
     root = Path(root)
-    summary = collect_summary(root)
-    (root / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    (root / "table.md").write_text(markdown(summary))
+    summary = collect_summary(root, split)
+    out = root / split
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(summary, indent=1) + "\n"
+    (out / "summary.json").write_text(text)
+    if split == "test":
+        (root / "summary.json").write_text(text)
+    (out / "table.md").write_text(markdown(summary))
+    (out / "failures.md").write_text(failures_markdown(root, split))
     if summary["tasks"]:
-        plot(summary, root / "success.png")
+        plot(summary, out / "success.png")
     return summary

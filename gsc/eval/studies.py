@@ -1,15 +1,17 @@
-"""The evaluation's campaigns: the main table, the constraint and gamma studies, the closed loop.
+"""The evaluation's campaigns: the main table, the held-out suite, the constraint and gamma studies,
+the closed loop.
 
-Each writes `gsc eval` result files under `docs/results/` (one per task and setting) and a small
-summary; `gsc report` turns the main table into markdown and a plot.
+Each writes `gsc eval` result files under a results root (`docs/results/<split>/`: one per task and
+planner, `<task>/gsc_<preset>.json` for GSC) and a small summary; `gsc report` turns them into the
+tables. Every evaluation resumes where an interrupted run left it (gsc.eval.evaluate).
 
-- `main`: every task x planner (GSC, Random CEM, Policy CEM); GSC's drawn places are refined
-  towards room for the hand (the clear_places constraint; the paper's packing comparison guides
-  with spread placements, which made no difference here: `constraints`).
-- `constraints`: constrained packing 1-3 with and without spread-placements guidance, and with the
-  main table's clear_places refinement (`CONSTRAINT_PLANS`).
-- `gamma`: hook_reach/2 and rearrangement_push/2 for gamma in {0, 0.25, 0.5, 0.75, 1}, with how
-  consistent the chains were with their actions and one failure of each kind drawn.
+- `main`: every task of the ten x planner (GSC with each preset, Random CEM, Policy CEM).
+- `heldout`: the held-out skeleton suite (`assets/tasks/heldout/`), GSC with each preset.
+- `constraints`: constrained packing 1-3 with the paper's method without and with spread-placements
+  guidance (the paper's comparison), beside the `full` preset (the main table's file).
+- `gamma`: hook_reach/2 and rearrangement_push/2 with the paper's method for gamma in {0, 0.25,
+  0.5, 0.75, 1}, with how consistent the chains were with their actions and one failure of each kind
+  drawn.
 - `closed_loop`: the perturbation protocol (an object displaced 5-10 cm after step 2) on
   hook_reach/1, constrained_packing/2 and rearrangement_push/1, with and without re-planning, and
   blind (the first plan's rehearsed motions replayed).
@@ -21,50 +23,51 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-from gsc.eval.evaluate import EvalConfig, evaluate
+from gsc.eval.evaluate import EvalConfig, evaluate, label
 from gsc.eval.gamma_examples import make_examples
 from gsc.eval.report import task_dir
-from gsc.world.tasks import TASKS
+from gsc.world.tasks import HELDOUT, TASKS
 
+PRESET_NAMES = ("full", "paper")
 SPREAD = ({"kind": "spread_placements", "weight": 1.0},)
-# The main table's plans: no guidance, the drawn chains' places refined towards room for the hand
-# (gsc.planning.planner.refine_actions), up to three batches of candidates drawn while none passes
-# every physical check. On packing, spread guidance, the paper's, made no difference
-# (the constraints study); most failures were hands coming down on a neighbour.
-CLEAR = {"alpha": 0.0, "refine": 200, "constraints": ({"kind": "clear_places", "weight": 100.0},), "rounds": 3}
-# The constraints study's settings, by summary key: the paper's packing comparison (spread
-# placements guiding the sampler, or no constraint), and the constraint the main table plans with.
-CONSTRAINT_PLANS = {"with_guidance": {"constraints": SPREAD}, "without_guidance": {"constraints": ()}, "with_clear_places": CLEAR}
+# The constraints study's settings by summary key: the paper's packing comparison (the paper's method
+# without a constraint, and guided by spread placements), and the project's planner.
+CONSTRAINT_PLANS = {"without_guidance": ("paper", {}), "with_guidance": ("paper", {"constraints": SPREAD}), "full": ("full", {})}
+PACKING = ("constrained_packing/1", "constrained_packing/2", "constrained_packing/3")
 GAMMAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GAMMA_TASKS = ("hook_reach/2", "rearrangement_push/2")
 LOOP_TASKS = ("hook_reach/1", "constrained_packing/2", "rearrangement_push/1")
 LOOP_LABELS = {"replan": "with_replanning", "open": "without_replanning", "blind": "blind"}  # mode -> summary key
 
 
-def main_plan(task: str, plan: dict) -> dict:
-    """GSC's settings for the main table on `task`: `CLEAR` under the plan's own settings, unless the
-    plan names its own constraints."""
-    return plan if "constraints" in plan else {**CLEAR, **plan}
+def result_path(root: Path, config: EvalConfig) -> Path:
+    """Where a task's result of a planner lives under a results root (what `gsc report` reads)."""
+    return task_dir(root, config.task) / f"{label(config)}.json"
 
 
-def run_main(base: EvalConfig, root: Path, tasks=tuple(TASKS), planners=("gsc", "random_cem", "policy_cem"), runner=None) -> dict:
+def run_main(base: EvalConfig, root: Path, tasks=tuple(TASKS), planners=("gsc", "random_cem", "policy_cem"),
+             presets=PRESET_NAMES, runner=None) -> dict:
     out = {}
     for task in tasks:
         for planner in planners:
-            path = task_dir(root, task) / f"{planner}.json"
-            plan = main_plan(task, base.plan) if planner == "gsc" else base.plan
-            config = replace(base, task=task, planner=planner, plan=plan, out=str(path))
-            out[f"{task} {planner}"] = evaluate(config, runner=runner)["summary"]["success"]
+            for preset in presets if planner == "gsc" else (base.preset,):
+                config = replace(base, task=task, task_file=None, planner=planner, preset=preset)
+                config = replace(config, out=str(result_path(root, config)))
+                out[f"{task} {label(config)}"] = evaluate(config, runner=runner)["summary"]["success"]
     return out
+
+
+def run_heldout(base: EvalConfig, root: Path, presets=PRESET_NAMES, runner=None) -> dict:
+    return run_main(base, root, tasks=tuple(HELDOUT), planners=("gsc",), presets=presets, runner=runner)
 
 
 def run_constraints(base: EvalConfig, root: Path, runner=None) -> dict:
     out: dict = {}
-    for task in ("constrained_packing/1", "constrained_packing/2", "constrained_packing/3"):
-        for label, settings in CONSTRAINT_PLANS.items():
-            path = root / "constraints" / task.replace("/", "_") / f"{label}.json"
-            config = replace(base, task=task, planner="gsc", plan={**base.plan, **settings}, out=str(path))
-            out.setdefault(task, {})[label] = evaluate(config, runner=runner)["summary"]["success"]
+    for task in PACKING:
+        for key, (preset, settings) in CONSTRAINT_PLANS.items():
+            config = replace(base, task=task, task_file=None, planner="gsc", preset=preset, plan={**base.plan, **settings})
+            path = result_path(root, config) if key == "full" else root / "constraints" / task.replace("/", "_") / f"{key}.json"
+            out.setdefault(task, {})[key] = evaluate(replace(config, out=str(path)), runner=runner)["summary"]["success"]
     _write(root / "constraints" / "summary.json", out)
     return out
 
@@ -79,7 +82,8 @@ def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
     for task in GAMMA_TASKS:
         for gamma in GAMMAS:
             path = root / "gamma" / task.replace("/", "_") / f"gamma_{gamma:.2f}.json"
-            config = replace(base, task=task, planner="gsc", plan={**base.plan, "gamma": gamma}, out=str(path))
+            config = replace(base, task=task, task_file=None, planner="gsc", preset="paper", plan={**base.plan, "gamma": gamma},
+                             out=str(path))
             summary = evaluate(config, runner=runner)["summary"]
             out.setdefault(task, {})[f"{gamma:.2f}"] = summary["success"]
             consistency.setdefault(task, {})[f"{gamma:.2f}"] = {k: summary[k] for k in ("prediction_error_cm_mean", "predicted_goal")}
@@ -94,10 +98,10 @@ def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
 def run_closed_loop(base: EvalConfig, root: Path, runner=None) -> dict:
     out: dict = {}
     for task in LOOP_TASKS:
-        for mode, label in LOOP_LABELS.items():
+        for mode, key in LOOP_LABELS.items():
             path = root / "closed_loop" / task.replace("/", "_") / f"{mode}.json"
-            config = replace(base, task=task, planner="gsc", closed_loop=mode, perturb_after=2, out=str(path))
-            out.setdefault(task, {})[label] = evaluate(config, runner=runner)["summary"]["success"]
+            config = replace(base, task=task, task_file=None, planner="gsc", closed_loop=mode, perturb_after=2, out=str(path))
+            out.setdefault(task, {})[key] = evaluate(config, runner=runner)["summary"]["success"]
     _write(root / "closed_loop" / "summary.json", out)
     return out
 
@@ -125,4 +129,5 @@ def _write(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=1) + "\n")
 
 
-STUDIES = {"main": run_main, "constraints": run_constraints, "gamma": run_gamma, "closed_loop": run_closed_loop}
+STUDIES = {"main": run_main, "heldout": run_heldout, "constraints": run_constraints, "gamma": run_gamma,
+           "closed_loop": run_closed_loop}

@@ -104,8 +104,11 @@ class PlanParams:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise PlanningError(f"{name} must be a finite number >= 0, got {value}")
-        for spec in self.constraints:
-            Constraint.from_json(spec)  # a malformed spec fails here, naming the field
+        for i, spec in enumerate(self.constraints):
+            try:
+                Constraint.from_json(spec)  # a malformed spec fails here, naming the field
+            except ValueError as e:
+                raise PlanningError(f"constraints[{i}]: {e}") from None
 
     @property
     def num_steps(self) -> int:

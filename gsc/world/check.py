@@ -8,8 +8,9 @@
 - primitives_per_second: primitive executions (reset, physics, judgement) per second of wall time
   in this one process, so on one core.
 
-`CheckConfig.tasks` picks the tasks (all ten by default) and `primitives` whether the primitives are
-measured too (`gsc world check --tasks T` checks only those tasks).
+`CheckConfig.tasks` picks the tasks by name (all ten by default), `task_files` adds tasks from files,
+and `primitives` says whether the primitives are measured too (`gsc world check --tasks T` and
+`--task-file F` check only those tasks).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from gsc.world.sim import TableWorld, moved
 from gsc.world.skeleton import SkeletonError, validate
 from gsc.world.skill_scenes import VARIANTS, sample_skill_scene
 from gsc.world.layout import SamplingError
-from gsc.world.tasks import TASKS, get, sample_scene
+from gsc.world.tasks import TASKS, get, load_task, sample_scene
 
 SETTLE_S = 0.5
 SETTLE_TOLERANCE = (0.01, np.radians(2.0))
@@ -40,7 +41,8 @@ class CheckConfig:
     seeds: int = 100
     oracle_seeds: int = 20
     seed: int = 0
-    tasks: tuple[str, ...] | None = None  # the tasks to check (default: all ten)
+    tasks: tuple[str, ...] | None = None  # the tasks to check by name (the ten or the held-out suite; default: all ten)
+    task_files: tuple[str, ...] = ()  # ... and these task files
     primitives: bool = True  # also measure the primitives
 
 
@@ -55,7 +57,9 @@ def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
 
 
 def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dict:
-    tasks = {name: get(name) for name in (TASKS if config.tasks is None else config.tasks)}  # an unknown name fails here
+    named = TASKS if config.tasks is None and not config.task_files else (config.tasks or ())
+    tasks = {name: get(name) for name in named}  # an unknown name fails here ...
+    tasks.update({t.name: t for t in map(load_task, config.task_files)})  # ... and a malformed file
     variants = VARIANTS if config.primitives else ()
     bar = tqdm(total=len(variants) * config.seeds + len(tasks) * (config.seeds + config.oracle_seeds),
                desc="world check", file=sys.stderr, disable=not progress)
@@ -99,5 +103,5 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
     bar.close()
     report["primitives_per_second"] = executions / seconds
     report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed, "tasks": list(tasks),
-                        "primitives": config.primitives}
+                        "task_files": list(config.task_files), "primitives": config.primitives}
     return report
