@@ -110,9 +110,10 @@ def failures_markdown(root: str | Path, split: str = "test", top: int = 4) -> st
             clean = [t for t in trials if t not in flagged]
             rate = lambda ts: f"{sum(t['success'] for t in ts)}/{len(ts)}" if ts else "-"  # noqa: E731
             causes = "; ".join(f"{k} ({v})" for k, v in list(s["failures"].items())[:top]) or "none"
+            checked = (f"chosen chains failing a check {len(flagged)} (succeeded {rate(flagged)}), passing all {len(clean)} "
+                       f"(succeeded {rate(clean)})") if any("chosen_checks" in t for t in trials) else "checks of the chosen chains not recorded"
             lines.append(f"- **{task}**, `{preset}`: {s['success']:.2f} single-shot, {s['best_of_k_success']:.2f} best-of-"
-                         f"{s['best_of']}; chosen chains failing a check {len(flagged)} (succeeded {rate(flagged)}), passing all "
-                         f"{len(clean)} (succeeded {rate(clean)}). Failures: {causes}.")
+                         f"{s['best_of']}; {checked}. Failures: {causes}.")
     return "\n".join(lines) + "\n"
 
 
