@@ -21,18 +21,20 @@ from pathlib import Path
 import viser
 
 from gsc.models.library import SkillLibrary
-from gsc.planning.planner import PlanningError
+from gsc.planning.planner import PRESETS, PlanningError, PlanParams
 from gsc.session import SessionError, check_name
 from gsc.world.layout import SamplingError
 from gsc.world.sim import TableWorld
-from gsc.world.tasks import TASKS, sample_scene
+from gsc.world.tasks import HELDOUT, TASKS, Task, TaskError, check_task, get, read_task, sample_scene
 
 from studio import sessions as sessions_io
 from studio import state as S
+from studio import task_files
 from studio.chain import ChainSpec, parse_ranks
 from studio.chain_view import ChainView
 from studio.executor_panel import ExecutorPanel, RobotFactory, franka_backend
 from studio.export import animation_html, set_camera
+from studio.goal_panel import GoalPanel
 from studio.params_panel import ConstraintsPanel, ParamsPanel
 from studio.placement import PlacementError, place, settled, yaw_of_gizmo
 from studio.plan_panel import PlanBar
@@ -53,16 +55,19 @@ class Studio:
         server: viser.ViserServer,
         library: SkillLibrary,
         *,
-        task: str = DEFAULT_TASK,
+        task: str | Task = DEFAULT_TASK,
         seed: int = 0,
+        preset: str = "full",
         sessions_root: str | Path = "sessions",
+        tasks_root: str | Path = "tasks",
         executor_factory: ExecutorFactory | None = None,
         robot_factory: RobotFactory = franka_backend,
     ):
-        """`library`: the skill models; `executor_factory(on_frame)` makes the Simulate executor (default: a
-        SimExecutor in a world of its own); `robot_factory(address)` the Send-to-robot backend."""
+        """`library`: the skill models; `task` a task's name or a Task (from a file); `preset` the planner it
+        opens with; task files are saved into `tasks_root`; `executor_factory(on_frame)` makes the Simulate
+        executor (default: a SimExecutor in a world of its own); `robot_factory(address)` the Send-to-robot backend."""
         self.server, self.library = server, library
-        self.sessions_root = Path(sessions_root)
+        self.sessions_root, self.tasks_root = Path(sessions_root), Path(tasks_root)
         self.lock = threading.RLock()
         self.quiet = Quiet()
         self.jobs = Jobs()
@@ -72,7 +77,8 @@ class Studio:
         self.runs = Runs(self, executor_factory, robot_factory)
         self.frames = FrameCache()
         self.last_release_s: float | None = None
-        self.state = S.new_state(task, seed, settled(self.world, sample_scene(task, seed)))
+        task = get(task) if isinstance(task, str) else task
+        self.state = S.new_state(task, seed, settled(self.world, sample_scene(task, seed)), PlanParams.preset(preset))
 
         set_camera(server)
         server.gui.configure_theme(control_width="large", show_share_button=False)
@@ -84,6 +90,7 @@ class Studio:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Task"):
             self.task_panel = TaskPanel(self)
+            self.goal_panel = GoalPanel(self)
         with tabs.add_tab("Parameters"):
             self.params_panel = ParamsPanel(self)
             with gui.add_folder("Constraints"):
@@ -114,8 +121,8 @@ class Studio:
             self.view.draw(self.state.scene)
             if self.state.scene.joints is None:  # a scene without joint angles: the arm as the world solved it
                 self.view.set_robot(self.world.robot.joints(), self.world.robot.width())
-            for panel in (self.plan_bar, self.task_panel, self.params_panel, self.constraints_panel, self.player,
-                          self.executor_panel, self.sessions_panel):
+            for panel in (self.plan_bar, self.task_panel, self.goal_panel, self.params_panel, self.constraints_panel,
+                          self.player, self.executor_panel, self.sessions_panel):
                 panel.refresh()
             self._draw_chain()
 
@@ -137,17 +144,61 @@ class Studio:
     # --- task, skeleton, scene ------------------------------------------------------------------
 
     def select_task(self, task: str, seed: int, client=None) -> None:
+        """Switch to the task named `task` (shipped, held out, or loaded from a file) on the scene `seed` draws."""
         with self.lock:
             if self.refuse_if_busy(client, "change the task"):
                 return
             try:
-                scene = settled(self.world, sample_scene(task, int(seed)))
+                chosen = S.known_task(self.state, task)
+                scene = settled(self.world, sample_scene(chosen, int(seed)))
             except (KeyError, SamplingError) as e:
-                self.notify(client, "No scene", str(e), error=True)
+                self.notify(client, "No scene", str(e).strip("'\""), error=True)
                 self.world.reset(self.state.scene)
                 return self.refresh()
-            S.select_task(self.state, task, int(seed), scene)
+            S.select_task(self.state, chosen, int(seed), scene)
             self._problem_changed()
+
+    def edit_goal(self, edit: Callable[[S.StudioState], None], client=None) -> None:
+        """Change the goal predicates (a plan stays: the goal judges execution, the planner does not read it)."""
+        with self.lock:
+            try:
+                edit(self.state)
+            except (KeyError, IndexError) as e:
+                self.notify(client, "Goal", str(e).strip("'\""), error=True)
+            with self.quiet:
+                self.goal_panel.refresh()
+
+    def save_task(self, name: str, description: str = "", client=None) -> Path | None:
+        """Write the problem as a task file into the tasks folder, once the library would load it."""
+        with self.lock:
+            try:
+                path = task_files.save(self.state, name, self.tasks_root, description)
+            except TaskError as e:
+                self.notify(client, "Task not saved", str(e), error=True)
+                return None
+            self.notify(client, "Task saved", str(path))
+            with self.quiet:
+                self.goal_panel.refresh_list()
+            return path
+
+    def load_task(self, file_name: str, client=None) -> bool:
+        """Open the task file `file_name` of the tasks folder on the current scene seed; a file the library
+        refuses is named and changes nothing."""
+        with self.lock:
+            if self.refuse_if_busy(client, "load a task"):
+                return False
+            try:
+                task, scene = task_files.read(self.tasks_root / file_name, self.state.seed)
+                scene = settled(self.world, scene)
+            except TaskError as e:
+                self.notify(client, "Task not loaded", str(e), error=True)
+                self.world.reset(self.state.scene)
+                return False
+            S.select_task(self.state, task, self.state.seed, scene)
+            self.status = f"Loaded task {task.name} from {file_name}."
+            self._problem_changed()
+            self.notify(client, "Task loaded", f"{task.name} ({len(task.skeleton)} steps, goal {', '.join(task.goal)})")
+            return True
 
     def edit_skeleton(self, edit: Callable[[S.StudioState], None], client=None) -> None:
         with self.lock:
@@ -184,25 +235,19 @@ class Studio:
 
     # --- parameters and constraints -------------------------------------------------------------
 
-    def update_settings(self, **changes) -> None:
-        """Set Parameters fields (a value of None, an emptied number box, changes nothing)."""
-        changes = {k: v for k, v in changes.items() if v is not None}
+    def edit_params(self, edit: Callable[[S.StudioState], None], client=None) -> None:
+        """Change the plan parameters (PlanParams, the sampler seed); a value the planner refuses is named
+        and the panel put back."""
         with self.lock:
-            st = self.state.settings
-            if changes.get("per_link") and not st.per_link:
-                st.gammas = [st.gamma] * len(self.state.skeleton)
-            for key, value in changes.items():
-                setattr(st, key, value)
-            self.params_panel.refresh()
+            try:
+                edit(self.state)
+            except (PlanningError, KeyError, IndexError) as e:
+                self.notify(client, "Parameters", str(e).strip("'\""), error=True)
+            self._params_changed()
 
-    def set_link_gamma(self, k: int, gamma: float) -> None:
-        with self.lock:
-            self.state.settings.gammas[k] = gamma
-
-    def set_sampler(self, sampler: str) -> None:
-        with self.lock, self.quiet:
-            S.set_sampler(self.state, sampler)
-            self.params_panel.refresh()
+    def update_params(self, **changes) -> None:
+        """Set PlanParams fields by name (scripts and tests)."""
+        self.edit_params(lambda s: S.set_params(s, **changes))
 
     def edit_constraints(self, edit: Callable[[S.StudioState], None], client=None) -> None:
         with self.lock:
@@ -210,8 +255,12 @@ class Studio:
                 edit(self.state)
             except (KeyError, IndexError, ValueError) as e:
                 self.notify(client, "Constraint", str(e), error=True)
-            with self.quiet:
-                self.constraints_panel.refresh()
+            self._params_changed()
+
+    def _params_changed(self) -> None:
+        with self.quiet:
+            self.params_panel.refresh()
+            self.constraints_panel.refresh()
 
     # --- planning -------------------------------------------------------------------------------
 
@@ -226,7 +275,7 @@ class Studio:
             except PlanningError as e:
                 self.notify(client, "Cannot plan", str(e), error=True)
                 return None
-            scene, skeleton, seed = self.state.scene, tuple(self.state.skeleton), self.state.settings.seed
+            scene, skeleton, seed = self.state.scene, tuple(self.state.skeleton), self.state.sampler_seed
             trace = S.Trace(ChainSpec.of(scene, skeleton), [])
             try:
                 job = self.jobs.start("planning", lambda j: self._plan_work(j, trace, scene, skeleton, params, seed),
@@ -395,10 +444,26 @@ def main(argv=None) -> int:
     parser.add_argument("--port", type=int, default=8080)
     parser.add_argument("--models", default=None, help="skill model folder (default: the shipped assets/models)")
     parser.add_argument("--sessions", default="sessions", help="where sessions are saved and listed")
-    parser.add_argument("--task", default=DEFAULT_TASK, choices=list(TASKS))
+    parser.add_argument("--tasks", default="tasks", help="where task files are saved and listed (never assets/)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--task", default=DEFAULT_TASK, choices=[*TASKS, *HELDOUT])
+    which.add_argument("--task-file", default=None, help="open on the task in this task file")
+    parser.add_argument("--preset", default="full", choices=list(PRESETS), help="the planner it opens with (default: full)")
     parser.add_argument("--seed", type=int, default=0, help="the opening scene's sampling seed")
     parser.add_argument("--untrained", action="store_true", help="small untrained networks instead of the models (a demo of the UI)")
     args = parser.parse_args(argv)
+    task: str | Task = args.task
+    if Path(args.tasks).resolve().is_relative_to(task_files.ASSETS.resolve()):
+        print(f"error: --tasks {args.tasks}: the shipped files under {task_files.ASSETS} are not written from the studio",
+              file=sys.stderr)
+        return 2
+    if args.task_file is not None:
+        try:
+            task = read_task(args.task_file)
+            check_task(task, args.seed, where=args.task_file)  # as load_task, on the scene the studio opens with
+        except TaskError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     if args.untrained:
         from gsc.models.untrained import untrained_library
 
@@ -407,14 +472,15 @@ def main(argv=None) -> int:
         try:
             library = SkillLibrary.load(args.models)
         except (OSError, ValueError) as e:
-            print(f"gsc-studio: cannot load the skill models: {e}\n(train them, point --models at them, or try --untrained)",
+            print(f"error: cannot load the skill models: {e} (train them, point --models at them, or try --untrained)",
                   file=sys.stderr)
             return 2
     with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner: the studio prints its address below
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
-    studio = Studio(server, library, task=args.task, seed=args.seed, sessions_root=args.sessions)
-    print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {args.task}, seed {args.seed}, "
-          f"models in {library.precision}; Ctrl-C to stop)", flush=True)
+    studio = Studio(server, library, task=task, seed=args.seed, preset=args.preset, sessions_root=args.sessions,
+                    tasks_root=args.tasks)
+    print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {studio.state.task}, seed {args.seed}, "
+          f"preset {args.preset}, models in {library.precision}; Ctrl-C to stop)", flush=True)
     try:
         server.sleep_forever()
     except KeyboardInterrupt:

@@ -41,7 +41,7 @@ def run(frames_per_pass: int = 3, drags: int = 20, models: str | None = None, br
 
             page = B.open_studio(watcher.enter_context(B.chromium()), f"http://127.0.0.1:{server.get_port()}", viewport=B.SMALL)
             watcher.callback(page.close)
-        studio.update_settings(candidates=8, steps=20, sampler="fast")
+        studio.update_params(candidates=8, steps=20, sampler="fast")
         studio.state.shown = "1-8"
         studio.plan()
         studio.jobs.wait(300)

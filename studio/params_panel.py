@@ -1,5 +1,10 @@
-"""The Parameters tab: gamma (global and per link), alpha, sampler, steps, candidates, what is done to
-the drawn places (refinement, from states), seed; constraints.
+"""The Parameters tab: a preset (`paper`, `full` or "custom") and one widget per `PlanParams` field,
+built from the dataclass's fields by their types (checkbox, dropdown, slider or number box), gamma per
+link, the sampler seed; constraints.
+
+Every edit goes through the studio's `edit_params` to `dataclasses.replace` on the state's PlanParams,
+so the planner's own checks refuse a bad value; a preset sets every field, and an edit that leaves
+both presets shows "custom" (`PlanParams.preset_name`).
 
 Constraints come from the library (`gsc.diffusion.constraints`): pick a kind, Add, then edit its
 fields (objects from dropdowns, numbers and lists as text); every edit is checked at once and the
@@ -9,12 +14,15 @@ targets) are drawn in the scene under `/constraints`.
 
 from __future__ import annotations
 
+import dataclasses
+import typing
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gsc.diffusion.constraints import Constraint
-from gsc.planning.planner import SAMPLERS
+from gsc.planning.planner import PRESET_NOTES, PRESETS, SAMPLERS, PlanParams
 
 from studio import geometry as G
 from studio import state as S
@@ -26,6 +34,57 @@ OBJECT_FIELDS = ("obj", "other")
 REGION_HEIGHT = 0.25  # an xy region is drawn as a box this tall above the table
 REGION_COLOR = (120, 200, 120)
 AWAY_COLOR = (230, 110, 90)
+CUSTOM = "custom"
+
+
+@dataclass(frozen=True)
+class Widget:
+    """How a PlanParams field is shown: its label and hint, a number's range and step, a slider or a box,
+    a string's choices."""
+
+    label: str
+    hint: str
+    low: float | None = None
+    high: float | None = None
+    step: float | None = None
+    slider: bool = False
+    options: tuple[str, ...] = ()
+
+
+WIDGETS = {
+    "gamma": Widget("gamma", "Chaining weight at every shared state (0 forward, 1 backward)", 0.0, 1.0, 0.05, slider=True),
+    "alpha": Widget("alpha", "Weight of the constraints' guidance while sampling (0: none)", 0.0, 20.0, 0.1, slider=True),
+    "sampler": Widget("Sampler", "fast: DPM-Solver++ 2M; ancestral: the paper's sampler", options=tuple(sorted(SAMPLERS))),
+    "steps": Widget("Steps", "Sampler steps (switching the sampler takes its default)", 1, 1024, 1),
+    "corrector": Widget("Langevin steps", "Langevin corrector steps per noise level", 0, 64, 1),
+    "start_guidance": Widget("start guidance", "Classifier-free guidance on the start state: samples follow where things are "
+                             "more closely", 0.0, 5.0, 0.1, slider=True),
+    "candidates": Widget("Candidates", "Chains sampled at once and ranked", 1, 256, 1),
+    "rounds": Widget("Rounds", "Draw up to this many batches of candidates, until one passes every physical check", 1, 100, 1),
+    "rank_checks": Widget("Rank by checks", "Rank first by the physical checks, then by Q (off: by the product of Q alone)"),
+    "rollout_check": Widget("Rollout check", "Rank also by Q along the actions' rollout through the dynamics models"),
+    "refine": Widget("Refine steps", "Gradient steps on the drawn actions towards the constraints (clear_places)", 0, 10000, 10),
+    "places_from_states": Widget("Places from states", "Set a place whose object is used again where the chain's next state has it"),
+    "grasps_on_handle": Widget("Grasps on handle", "Move every hook grasp onto the handle's axis"),
+}
+ELSEWHERE = {  # PlanParams fields with a widget of their own shape
+    "gammas": "gamma per link: the sliders under gamma",
+    "constraints": "the Constraints folder",
+    "trace": "always recorded: the player plays it",
+}
+_HINTS = typing.get_type_hints(PlanParams)
+
+
+def field_type(name: str) -> type:
+    """The PlanParams field's type, an optional one's inner type."""
+    hint = _HINTS[name]
+    inner = [h for h in typing.get_args(hint) if h is not type(None)]
+    return inner[0] if typing.get_origin(hint) in (typing.Union, type(int | None)) and len(inner) == 1 else hint
+
+
+def shown_value(params: PlanParams, name: str):
+    """What the field's widget shows (steps: the sampler's default where none is set)."""
+    return params.num_steps if name == "steps" else getattr(params, name)
 
 
 def number(handle, cast):
@@ -36,60 +95,96 @@ def number(handle, cast):
         return None
 
 
+def preset_note(state: S.StudioState) -> str:
+    name = S.preset_name(state)
+    if name != CUSTOM:
+        return f"*{name}*: {PRESET_NOTES[name]}"
+    full = PlanParams().to_json()
+    differ = [k for k, v in state.params.to_json().items() if k != "trace" and full[k] != v]
+    return f"*custom*: edited (differs from full in {', '.join(differ) or 'the constraints being edited'})"
+
+
 class ParamsPanel:
     def __init__(self, studio: "Studio"):
         self.studio = studio
-        gui, st, on = studio.server.gui, studio.state.settings, studio.quiet.wrap
-        self.gamma = gui.add_slider("gamma", 0.0, 1.0, 0.05, st.gamma, hint="Chaining weight at every shared state (0 forward, 1 backward)")
-        self.per_link = gui.add_checkbox("gamma per link", st.per_link)
-        self._links_parent = gui.add_folder(None)
-        self._links = None
+        gui, state = studio.server.gui, studio.state
+        self.preset = gui.add_dropdown("Preset", (*PRESETS, CUSTOM), initial_value=S.preset_name(state),
+                                       hint="A planner a result names; editing any field below makes it custom")
+        self.note = gui.add_markdown(preset_note(state))
+        self.fields: dict[str, object] = {}  # PlanParams field -> its handle
+        self.per_link = None
         self.link_sliders: list = []
-        self.alpha = gui.add_slider("alpha", 0.0, 20.0, 0.1, st.alpha, hint="Weight of the constraints' guidance")
-        self.sampler = gui.add_dropdown("Sampler", tuple(sorted(SAMPLERS)), initial_value=st.sampler)
-        self.steps = gui.add_number("Steps", st.steps, min=1, max=1024, step=1)
-        self.candidates = gui.add_number("Candidates", st.candidates, min=1, max=256, step=1)
-        self.rounds = gui.add_number("Rounds", st.rounds, min=1, max=100, step=1,
-                                     hint="Draw up to this many batches of candidates, until one passes every physical check")
-        self.corrector = gui.add_number("Langevin steps", st.corrector, min=0, max=16, step=1)
-        self.start_guidance = gui.add_slider("start guidance", 0.0, 5.0, 0.1, st.start_guidance,
-                                             hint="Classifier-free guidance on the start state: samples follow where things are more closely")
-        self.refine = gui.add_number("Refine steps", st.refine, min=0, max=10000, step=10,
-                                     hint="Gradient steps on the drawn actions towards the constraints (clear_places)")
-        self.from_states = gui.add_checkbox("Places from states", st.places_from_states,
-                                            hint="Set a place whose object is used again where the chain's next state has it")
-        self.seed = gui.add_number("Sampler seed", st.seed, min=0, max=2**31 - 1, step=1)
-        self._links_k: int | None = None
+        self._links = None
+        for f in dataclasses.fields(PlanParams):
+            if f.name in ELSEWHERE:
+                continue
+            self.fields[f.name] = self._add_field(f.name, state.params)
+            if f.name == "gamma":
+                self.per_link = gui.add_checkbox("gamma per link", state.params.gammas is not None,
+                                                 hint="A gamma of its own at each shared state of the chain")
+                self._links_parent = gui.add_folder(None)
+        self.seed = gui.add_number("Sampler seed", state.sampler_seed, min=0, max=2**31 - 1, step=1,
+                                   hint="The sampler's noise (not a planner parameter)")
+        self._links_k: tuple | None = None
 
-        self.gamma.on_update(on(lambda e: studio.update_settings(gamma=number(self.gamma, float))))
-        self.per_link.on_update(on(lambda e: studio.update_settings(per_link=bool(self.per_link.value))))
-        self.alpha.on_update(on(lambda e: studio.update_settings(alpha=number(self.alpha, float))))
-        self.sampler.on_update(on(lambda e: studio.set_sampler(self.sampler.value)))
-        self.steps.on_update(on(lambda e: studio.update_settings(steps=number(self.steps, int))))
-        self.candidates.on_update(on(lambda e: studio.update_settings(candidates=number(self.candidates, int))))
-        self.rounds.on_update(on(lambda e: studio.update_settings(rounds=number(self.rounds, int))))
-        self.corrector.on_update(on(lambda e: studio.update_settings(corrector=number(self.corrector, int))))
-        self.start_guidance.on_update(on(lambda e: studio.update_settings(start_guidance=number(self.start_guidance, float))))
-        self.refine.on_update(on(lambda e: studio.update_settings(refine=number(self.refine, int))))
-        self.from_states.on_update(on(lambda e: studio.update_settings(places_from_states=bool(self.from_states.value))))
-        self.seed.on_update(on(lambda e: studio.update_settings(seed=number(self.seed, int))))
+        on, edit = studio.quiet.wrap, studio.edit_params
+        self.preset.on_update(on(lambda e: self._preset_chosen(e.client)))
+        for name, handle in self.fields.items():
+            handle.on_update(on(lambda e, name=name, handle=handle: self._changed(name, handle, e.client)))
+        self.per_link.on_update(on(lambda e: edit(lambda s: S.set_per_link(s, bool(self.per_link.value)), e.client)))
+        self.seed.on_update(on(lambda e: self._seed_changed(e.client)))
+
+    def _add_field(self, name: str, params: PlanParams):
+        gui, kind = self.studio.server.gui, field_type(name)
+        w = WIDGETS.get(name) or Widget(name, f"PlanParams.{name}")
+        value = shown_value(params, name)
+        if kind is bool:
+            return gui.add_checkbox(w.label, value, hint=w.hint)
+        if kind is str:
+            if w.options:
+                return gui.add_dropdown(w.label, w.options, initial_value=value, hint=w.hint)
+            return gui.add_text(w.label, value, hint=w.hint)
+        if kind in (int, float):
+            if w.slider:
+                return gui.add_slider(w.label, w.low, w.high, w.step, value, hint=w.hint)
+            step = w.step or (1 if kind is int else 0.01)
+            return gui.add_number(w.label, value, min=w.low, max=w.high, step=step, hint=w.hint)
+        raise TypeError(f"PlanParams.{name}: no widget for a field of type {_HINTS[name]}")
+
+    def _preset_chosen(self, client) -> None:
+        name = self.preset.value
+        if name == CUSTOM:  # what edits lead to, not a choice: the dropdown goes back to what the fields are
+            self.studio.edit_params(lambda s: None, client)
+        else:
+            self.studio.edit_params(lambda s: S.apply_preset(s, name), client)
+
+    def _seed_changed(self, client) -> None:
+        seed = number(self.seed, int)
+        if seed is not None:
+            self.studio.edit_params(lambda s: S.set_sampler_seed(s, seed), client)
+
+    def _changed(self, name: str, handle, client) -> None:
+        kind = field_type(name)
+        value = number(handle, kind) if kind in (int, float) else kind(handle.value)
+        if value is not None:
+            self.studio.edit_params(lambda s: S.set_params(s, **{name: value}), client)
 
     def refresh(self) -> None:
-        st = self.studio.state.settings
+        state = self.studio.state
+        params = state.params
         for handle, value in (
-            (self.gamma, st.gamma), (self.per_link, st.per_link), (self.alpha, st.alpha), (self.sampler, st.sampler),
-            (self.steps, st.steps), (self.candidates, st.candidates), (self.rounds, st.rounds), (self.corrector, st.corrector),
-            (self.start_guidance, st.start_guidance), (self.refine, st.refine),
-            (self.from_states, st.places_from_states), (self.seed, st.seed),
+            *((h, shown_value(params, name)) for name, h in self.fields.items()),
+            (self.per_link, params.gammas is not None), (self.seed, state.sampler_seed), (self.preset, S.preset_name(state)),
         ):
             if handle.value != value:
                 handle.value = value
-        K = len(self.studio.state.skeleton)
-        shape = (K, st.per_link)
+        self.note.content = preset_note(state)
+        K = len(state.skeleton)
+        shape = (K, params.gammas is not None)
         if shape != self._links_k:
-            self._rebuild_links(K, st.per_link)
+            self._rebuild_links(*shape)
             self._links_k = shape
-        for slider, g in zip(self.link_sliders, st.gammas):
+        for slider, g in zip(self.link_sliders, params.link_gammas(K)):
             if slider.value != g:
                 slider.value = g
 
@@ -100,12 +195,12 @@ class ParamsPanel:
         self.link_sliders = []
         with self._links_parent:
             self._links = gui.add_folder("gamma per link", visible=on and K > 1)
-        settings = studio.state.settings
-        gammas = S.resized(settings.gammas, K, settings.gamma)
+        gammas = studio.state.params.link_gammas(K)
         with self._links:
             for k in range(max(K - 1, 0)):  # the last link has no shared state after it
                 slider = gui.add_slider(f"link {k + 1} -> {k + 2}", 0.0, 1.0, 0.05, gammas[k])
-                slider.on_update(studio.quiet.wrap(lambda e, k=k, s=slider: studio.set_link_gamma(k, float(s.value))))
+                slider.on_update(studio.quiet.wrap(
+                    lambda e, k=k, s=slider: studio.edit_params(lambda st: S.set_link_gamma(st, k, float(s.value)), e.client)))
                 self.link_sliders.append(slider)
 
 

@@ -40,7 +40,7 @@ def make(out: Path, task: str, seed: int, untrained: bool, models: str | None) -
     with contextlib.redirect_stdout(io.StringIO()):
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     studio = Studio(server, library, sessions_root=tempfile.mkdtemp(prefix="gsc-shots-"))
-    studio.update_settings(candidates=16)
+    studio.update_params(candidates=16)
     studio.runs.sim_speed = 2.0
     out.mkdir(parents=True, exist_ok=True)
     shots = []

@@ -63,22 +63,18 @@ def read(path: str | Path) -> Loaded:
 
 
 def apply(state: S.StudioState, loaded: Loaded) -> None:
-    """Make the state the loaded session's (scene, skeleton, parameters, constraints, plan, trace)."""
+    """Make the state the loaded session's (scene, skeleton, parameters, constraints, plan, trace); its task's
+    goal where the studio knows the task by name (a session holds the name only)."""
     s = loaded.session
-    state.scene, state.task, state.skeleton = s.scene, s.task, list(s.skeleton)
-    state.custom = s.task is None or tuple(s.skeleton) != tuple(_task_steps(s.task))
+    state.scene, state.source, state.skeleton = s.scene, state.known.get(s.task), list(s.skeleton)
+    state.goal = list(state.source.goal) if state.source is not None else []
+    state.custom = state.source is None or tuple(s.skeleton) != tuple(state.source.steps)
     state.start_scene = None
     S.apply_params(state, loaded.params)
     if loaded.plan is not None:
         S.finish_plan(state, loaded.plan)
     else:
         state.plan, state.trace, state.step, state.rank = None, None, 0, 0
-
-
-def _task_steps(task: str | None):
-    from gsc.world.tasks import TASKS
-
-    return TASKS[task].steps if task in TASKS else ()
 
 
 def default_name(state: S.StudioState) -> str:

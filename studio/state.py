@@ -18,31 +18,13 @@ from gsc.diffusion.constraints import Constraint
 from gsc.planning.planner import DEFAULT_STEPS, Plan, PlanningError, PlanParams
 from gsc.planning.problem import TableChainView, build
 from gsc.world import objects as O
+from gsc.world import predicates as P
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene
 from gsc.world.skeleton import SkeletonError, Step, validate
-from gsc.world.tasks import TASKS
+from gsc.world.tasks import HELDOUT, TASKS, Task
 
 from studio.chain import ChainSpec, parse_ranks
-
-
-@dataclass
-class Settings:
-    """The Parameters panel: what `PlanParams` is built from (the seed drives the sampler's noise)."""
-
-    gamma: float = 0.5
-    per_link: bool = False
-    gammas: list[float] = field(default_factory=list)  # one per link, used when per_link
-    alpha: float = 1.0
-    sampler: str = "fast"
-    steps: int = DEFAULT_STEPS["fast"]
-    candidates: int = 32
-    rounds: int = 1  # batches of candidates drawn at most, until one passes every check (PlanParams.rounds)
-    corrector: int = 0
-    start_guidance: float = 0.0  # classifier-free guidance on the start state (PlanParams.start_guidance)
-    refine: int = 0  # Adam steps on the drawn actions towards the constraints (PlanParams.refine)
-    places_from_states: bool = True  # PlanParams.places_from_states
-    seed: int = 0
 
 
 @dataclass
@@ -68,12 +50,15 @@ class Trace:
 @dataclass
 class StudioState:
     scene: Scene
-    task: str | None  # the task the scene and skeleton came from (None: a custom problem)
+    source: Task | None  # the task the scene, skeleton and goal came from (None: a custom problem)
     seed: int  # the scene's sampling seed
     skeleton: list[Step]
+    goal: list[str] = field(default_factory=list)  # the goal predicates as edited ("on(yellow_box, rack)")
     custom: bool = False  # the skeleton was edited away from the task's
-    settings: Settings = field(default_factory=Settings)
-    constraints: list[ConstraintEntry] = field(default_factory=list)
+    params: PlanParams = field(default_factory=PlanParams)  # the Parameters tab; constraints as the entries below when they parse
+    sampler_seed: int = 0  # drives the sampler's noise (not a planner parameter)
+    constraints: list[ConstraintEntry] = field(default_factory=list)  # the constraints as edited, with their errors
+    known: dict[str, Task] = field(default_factory=lambda: {**TASKS, **HELDOUT})  # the tasks by name (task files loaded added)
     plan: Plan | None = None
     rank: int = 0  # which candidate (by rank) is the chosen plan
     trace: Trace | None = None
@@ -81,29 +66,39 @@ class StudioState:
     step: int = 0  # the player's sampler step
     start_scene: Scene | None = None  # the scene before the last simulation, to go back to
 
-    def __post_init__(self):
-        self.settings.gammas = resized(self.settings.gammas, len(self.skeleton), self.settings.gamma)
+    @property
+    def task(self) -> str | None:
+        return self.source.name if self.source is not None else None
 
 
 def resized(values: list[float], n: int, fill: float) -> list[float]:
     return list(values[:n]) + [fill] * max(0, n - len(values))
 
 
-def new_state(task: str, seed: int, scene: Scene) -> StudioState:
-    return StudioState(scene=scene, task=task, seed=seed, skeleton=list(TASKS[task].steps))
+def new_state(task: Task, seed: int, scene: Scene, params: PlanParams | None = None) -> StudioState:
+    """A state on `task`'s scene (drawn with `seed`), its skeleton and goal, planning with `params` (the full preset)."""
+    state = StudioState(scene=scene, source=task, seed=seed, skeleton=list(task.steps), goal=list(task.goal))
+    state.known.setdefault(task.name, task)
+    apply_params(state, params or PlanParams())
+    return state
 
 
 # --- task and skeleton ----------------------------------------------------------------------------
 
 
-def select_task(state: StudioState, task: str, seed: int, scene: Scene) -> None:
+def select_task(state: StudioState, task: Task, seed: int, scene: Scene) -> None:
     """Switch to `task` with the scene sampled by `seed` (already settled by the caller)."""
-    if task not in TASKS:
-        raise KeyError(f"unknown task {task!r}")
-    state.task, state.seed, state.scene = task, int(seed), scene
-    state.skeleton, state.custom = list(TASKS[task].steps), False
+    state.source, state.seed, state.scene = task, int(seed), scene
+    state.known[task.name] = task
+    state.skeleton, state.goal, state.custom = list(task.steps), list(task.goal), False
     state.start_scene = None
     skeleton_changed(state)
+
+
+def known_task(state: StudioState, name: str) -> Task:
+    if name not in state.known:
+        raise KeyError(f"unknown task {name!r} (known: {', '.join(state.known)}; or load a task file)")
+    return state.known[name]
 
 
 def set_scene(state: StudioState, scene: Scene) -> None:
@@ -111,7 +106,10 @@ def set_scene(state: StudioState, scene: Scene) -> None:
 
 
 def skeleton_changed(state: StudioState) -> None:
-    state.settings.gammas = resized(state.settings.gammas, len(state.skeleton), state.settings.gamma)
+    """Per-link gammas follow the skeleton's length."""
+    p = state.params
+    if p.gammas is not None and len(p.gammas) != len(state.skeleton):
+        state.params = dataclasses.replace(p, gammas=tuple(resized(list(p.gammas), len(state.skeleton), p.gamma)))
 
 
 def skeleton_status(state: StudioState) -> tuple[bool, str, int | None]:
@@ -130,17 +128,21 @@ def arg_options(scene: Scene, primitive: str) -> list[list[str]]:
     return [[n for n, k in kinds.items() if k in allowed] for allowed in PRIMITIVES[primitive].arg_kinds]
 
 
-def make_step(scene: Scene, primitive: str, args=()) -> Step:
-    """A step of `primitive` keeping the given args where they still fit, else the first that does."""
-    if primitive not in PRIMITIVES:
-        raise KeyError(f"unknown primitive {primitive!r} (known: {', '.join(PRIMITIVES)})")
-    options = arg_options(scene, primitive)
+def pick_args(options: list[list[str]], args) -> tuple[str, ...]:
+    """One value per argument: the given one where it is offered and not taken yet, else the first free option."""
     chosen: list[str] = []
     for i, opts in enumerate(options):
         want = args[i] if i < len(args) else None
         free = [o for o in opts if o not in chosen]
         chosen.append(want if want in free else (free[0] if free else (opts[0] if opts else "")))
-    return Step(primitive, tuple(chosen))
+    return tuple(chosen)
+
+
+def make_step(scene: Scene, primitive: str, args=()) -> Step:
+    """A step of `primitive` keeping the given args where they still fit, else the first that does."""
+    if primitive not in PRIMITIVES:
+        raise KeyError(f"unknown primitive {primitive!r} (known: {', '.join(PRIMITIVES)})")
+    return Step(primitive, pick_args(arg_options(scene, primitive), args))
 
 
 def _edited(state: StudioState) -> None:
@@ -171,49 +173,173 @@ def set_step(state: StudioState, index: int, primitive: str, args) -> None:
     _edited(state)
 
 
+def _source(state: StudioState, what: str) -> Task:
+    if state.source is None:
+        raise KeyError(f"this problem came from no task: there is no {what} to go back to")
+    return state.source
+
+
 def reset_skeleton(state: StudioState) -> None:
     """Back to the task's own skeleton (the scene stays as it is)."""
-    if state.task is None:
-        raise KeyError("this problem came from no task: there is no skeleton to go back to")
-    state.skeleton, state.custom = list(TASKS[state.task].steps), False
+    state.skeleton, state.custom = list(_source(state, "skeleton").steps), False
     skeleton_changed(state)
+
+
+# --- goal and predicates --------------------------------------------------------------------------
+
+
+def predicate_arity(name: str) -> int:
+    return P.PREDICATES[name].__code__.co_argcount - 1
+
+
+def goal_options(scene: Scene, predicate: str) -> list[list[str]]:
+    """The objects each argument of `predicate` may name: the scene's objects, and the table after the first."""
+    names = list(scene.names)
+    return [names if j == 0 else [*names, O.TABLE] for j in range(predicate_arity(predicate))]
+
+
+def make_goal(scene: Scene, predicate: str, args=(), negated: bool = False) -> str:
+    """A goal atom of `predicate` keeping the given args where they still fit, else the first that do."""
+    if predicate not in P.PREDICATES:
+        raise KeyError(f"unknown predicate {predicate!r} (known: {', '.join(P.PREDICATES)})")
+    atom = f"{predicate}({', '.join(pick_args(goal_options(scene, predicate), args))})"
+    return f"not {atom}" if negated else atom
+
+
+def add_goal(state: StudioState, predicate: str = "on") -> None:
+    state.goal.append(make_goal(state.scene, predicate))
+
+
+def set_goal(state: StudioState, index: int, predicate: str, args, negated: bool = False) -> None:
+    state.goal[index] = make_goal(state.scene, predicate, tuple(args), negated)
+
+
+def remove_goal(state: StudioState, index: int) -> None:
+    del state.goal[index]
+
+
+def reset_goal(state: StudioState) -> None:
+    state.goal = list(_source(state, "goal").goal)
+
+
+def atom_status(scene: Scene, atom: str) -> tuple[str | None, bool | None]:
+    """(why the atom cannot be judged on this scene or None, whether it holds now or None)."""
+    try:
+        _, _, args = P.parse(atom)
+        twice = [a for a in args if args.count(a) > 1]
+        if twice:
+            return f"{atom!r} names {twice[0]!r} twice", None
+        return None, P.holds(scene, atom)
+    except ValueError as e:
+        return str(e), None
+
+
+def goal_status(state: StudioState) -> tuple[bool, str]:
+    """(usable, message) for the goal as a whole, checked live like the skeleton."""
+    if not state.goal:
+        return False, "no goal predicates: add one (success is judged by them)"
+    for i, atom in enumerate(state.goal):
+        error, _ = atom_status(state.scene, atom)
+        if error:
+            return False, f"goal {i + 1}: {error}"
+    held = sum(atom_status(state.scene, a)[1] for a in state.goal)
+    return True, f"{len(state.goal)} predicate{'s' if len(state.goal) != 1 else ''}, {held} holding now"
+
+
+def scene_relations(scene: Scene) -> list[str]:
+    """What holds between the scene's objects now: in hand, on another object or the table's rack, under the rack."""
+    out = [f"inhand({scene.held})"] if scene.held else []
+    for a in scene.names:
+        for b in scene.names:
+            if a != b and P.on(scene, a, b):
+                out.append(f"on({a}, {b})")
+            if a != b and scene.get(b).kind == "rack" and P.under(scene, a, b):
+                out.append(f"under({a}, {b})")
+    return out
+
+
+def initial_predicates(state: StudioState) -> list[str]:
+    """The initial predicates a saved task carries: its task's, or for a custom scene the workspace and
+    clearance predicates that hold now (each object drawn from the workspace)."""
+    if state.source is not None:
+        return [a for a in state.source.initial if all(state.scene.has(x) for x in P.parse(a)[2])]
+    return [atom for name in state.scene.names for atom in (f"inworkspace({name})", f"free({name})")
+            if P.holds(state.scene, atom)]
+
+
+def predicates_of_interest(state: StudioState) -> list[tuple[str, str, bool | None]]:
+    """(group, atom, holds now or None where it cannot be judged): the task's initial predicates, the goal,
+    and the relations between objects that hold now."""
+    rows = [("initial", a, atom_status(state.scene, a)[1]) for a in initial_predicates(state)]
+    rows += [("goal", a, atom_status(state.scene, a)[1]) for a in state.goal]
+    rows += [("now", a, True) for a in scene_relations(state.scene)]
+    return rows
 
 
 # --- parameters -----------------------------------------------------------------------------------
 
+PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(PlanParams))
 
-def set_sampler(state: StudioState, sampler: str) -> None:
-    """Switching the sampler also moves the step count to that sampler's default."""
-    if sampler not in DEFAULT_STEPS:
-        raise PlanningError(f"sampler must be one of {sorted(DEFAULT_STEPS)}, got {sampler!r}")
-    state.settings.sampler, state.settings.steps = sampler, DEFAULT_STEPS[sampler]
+
+def set_params(state: StudioState, **changes) -> None:
+    """Set PlanParams fields by `dataclasses.replace` (the planner's checks apply: PlanningError). Switching
+    the sampler moves the steps to its default, and a step count equal to the sampler's default is that default."""
+    unknown = sorted(set(changes) - set(PARAM_FIELDS))
+    if unknown:
+        raise PlanningError(f"unknown plan parameter(s) {', '.join(map(repr, unknown))} (known: {', '.join(PARAM_FIELDS)})")
+    if "constraints" in changes:
+        return apply_params(state, dataclasses.replace(state.params, **changes))
+    if changes.get("sampler", state.params.sampler) != state.params.sampler:
+        changes.setdefault("steps", None)
+    params = dataclasses.replace(state.params, **changes)
+    if params.steps == DEFAULT_STEPS[params.sampler]:
+        params = dataclasses.replace(params, steps=None)
+    state.params = params
+
+
+def set_per_link(state: StudioState, on: bool) -> None:
+    """Per-link gammas on (each link starts at the global gamma) or off (the global gamma everywhere)."""
+    p = state.params
+    if on and p.gammas is None:
+        state.params = dataclasses.replace(p, gammas=(p.gamma,) * len(state.skeleton))
+    elif not on:
+        state.params = dataclasses.replace(p, gammas=None)
+
+
+def set_link_gamma(state: StudioState, k: int, gamma: float) -> None:
+    gammas = state.params.link_gammas(len(state.skeleton))
+    gammas[k] = gamma
+    state.params = dataclasses.replace(state.params, gammas=tuple(gammas))
+
+
+def set_sampler_seed(state: StudioState, seed: int) -> None:
+    if not (isinstance(seed, int) and 0 <= seed < 2**31):
+        raise PlanningError(f"the sampler seed must be a whole number in [0, 2^31), got {seed!r}")
+    state.sampler_seed = seed
+
+
+def apply_preset(state: StudioState, name: str) -> None:
+    """Every field from the preset `name` (PlanParams.preset), the constraints panel included."""
+    apply_params(state, PlanParams.preset(name))
+
+
+def preset_name(state: StudioState) -> str:
+    """The preset the Parameters tab holds ("paper", "full"), or "custom" (also while a constraint does not parse)."""
+    return "custom" if _unparsed(state) else state.params.preset_name()
 
 
 def plan_params(state: StudioState) -> PlanParams:
-    """The planner's parameters from the panels; PlanningError naming what is wrong."""
-    s = state.settings
+    """The planner's parameters (the trace recorded for the player); PlanningError naming what is wrong."""
     bad = [(i, c.error) for i, c in enumerate(state.constraints) if c.error]
     if bad:
         i, why = bad[0]
         raise PlanningError(f"constraint {i + 1}: {why}")
-    gammas = tuple(s.gammas[: len(state.skeleton)]) if s.per_link else None
-    return PlanParams(
-        gamma=float(s.gamma), gammas=gammas, alpha=float(s.alpha), constraints=tuple(dict(c.spec) for c in state.constraints),
-        sampler=s.sampler, steps=int(s.steps), corrector=int(s.corrector), candidates=int(s.candidates), rounds=int(s.rounds),
-        refine=int(s.refine), start_guidance=float(s.start_guidance),
-        places_from_states=bool(s.places_from_states), trace=True,
-    )
+    return dataclasses.replace(state.params, constraints=tuple(dict(c.spec) for c in state.constraints), trace=True)
 
 
 def apply_params(state: StudioState, params: PlanParams) -> None:
-    """Fill the panels from saved parameters (a session)."""
-    K = len(state.skeleton)
-    state.settings = Settings(
-        gamma=params.gamma, per_link=params.gammas is not None, gammas=resized(list(params.gammas or ()), K, params.gamma),
-        alpha=params.alpha, sampler=params.sampler, steps=params.num_steps, candidates=params.candidates,
-        rounds=params.rounds, corrector=params.corrector, start_guidance=params.start_guidance, refine=params.refine,
-        places_from_states=params.places_from_states, seed=state.settings.seed,
-    )
+    """Hold `params` (a preset, a session's) and rebuild the constraint entries from its constraints."""
+    state.params = params
     state.constraints = [ConstraintEntry(dict(c)) for c in params.constraints]
     recheck_constraints(state)
 
@@ -278,9 +404,26 @@ def check_constraint(spec: dict, scene: Scene, skeleton) -> str | None:
     return None
 
 
+def _unparsed(state: StudioState) -> bool:
+    """Does any constraint entry fail the library's own parse (so the params cannot hold it)?"""
+    try:
+        for c in state.constraints:
+            Constraint.from_json(c.spec)
+    except ValueError:
+        return True
+    return False
+
+
+def _constraints_changed(state: StudioState) -> None:
+    """The params hold the entries' specs whenever they all parse (the scene-dependent checks are the entries')."""
+    if not _unparsed(state):
+        state.params = dataclasses.replace(state.params, constraints=tuple(dict(c.spec) for c in state.constraints))
+
+
 def recheck_constraints(state: StudioState) -> None:
     for c in state.constraints:
         c.error = check_constraint(c.spec, state.scene, state.skeleton) if state.skeleton else "the skeleton is empty"
+    _constraints_changed(state)
 
 
 def add_constraint(state: StudioState, kind: str) -> ConstraintEntry:
@@ -292,6 +435,7 @@ def add_constraint(state: StudioState, kind: str) -> ConstraintEntry:
 
 def remove_constraint(state: StudioState, index: int) -> None:
     del state.constraints[index]
+    _constraints_changed(state)
 
 
 def field_text(value) -> str:
@@ -338,6 +482,7 @@ def set_constraint_field(state: StudioState, index: int, name: str, text: str) -
     else:
         entry.spec[name] = value
     entry.error = check_constraint(entry.spec, state.scene, state.skeleton)
+    _constraints_changed(state)
 
 
 def field_text_kind(hint) -> str:

@@ -1,4 +1,5 @@
-"""The Task tab: the task and its scene seed, drag handles, and the skeleton editor.
+"""The Task tab: the task (shipped, held out, or loaded from a file) and its scene seed, drag handles,
+and the skeleton editor.
 
 Each step is a folder with its primitive, one dropdown per argument (the objects of the kinds it
 takes) and Up / Down / Remove; the validator's message is shown live above the steps, and the
@@ -10,7 +11,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.tasks import TASKS
 
 from studio import state as S
 from studio.params_panel import number
@@ -26,7 +26,7 @@ class TaskPanel:
         self.studio = studio
         gui = studio.server.gui
         st = studio.state
-        self.task = gui.add_dropdown("Task", tuple(TASKS), initial_value=st.task or tuple(TASKS)[0])
+        self.task = gui.add_dropdown("Task", tuple(st.known), initial_value=st.task or tuple(st.known)[0])
         self.seed = gui.add_number("Scene seed", st.seed, min=0, max=2**31 - 1, step=1)
         self.resample = gui.add_button("Resample scene")
         self.drag = gui.add_checkbox("Drag objects", True, hint="Translate in the table plane, turn about z; checked on release")
@@ -53,12 +53,14 @@ class TaskPanel:
 
     def refresh(self) -> None:
         st = self.studio.state
+        if tuple(self.task.options) != tuple(st.known):
+            self.task.options = tuple(st.known)
         if st.task and self.task.value != st.task:
             self.task.value = st.task
         if number(self.seed, int) != st.seed:
             self.seed.value = st.seed
         origin = f"**{st.task}**" if st.task else "a custom problem"
-        self.description.content = (TASKS[st.task].description if st.task else "") + (
+        self.description.content = (st.source.description if st.source else "") + (
             f"\n\n*Skeleton edited (from {origin}).*" if st.custom else ""
         )
         ok, message, bad = S.skeleton_status(st)

@@ -1,6 +1,7 @@
 """The studio driven through its GUI handles, without a browser: a real viser server on a free port,
 handle values set from Python (which runs their callbacks), untrained networks."""
 
+import dataclasses
 import json
 import threading
 
@@ -9,17 +10,21 @@ import pytest
 import viser
 
 from gsc.execution.base import ExecutionResult, StepReport
+from gsc.planning.planner import PRESET_NOTES, PlanParams
 from gsc.world import predicates as P
-from gsc.world.tasks import TASKS
+from gsc.world.tasks import TASKS, dumps, load_task
 from studio import state as S
-from studio.app import Studio
+from studio import task_files
+from studio.app import Studio, main
+from studio.params_panel import ELSEWHERE, WIDGETS, shown_value
 from gsc.models.untrained import untrained_library
 
 
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory):
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"))
+    s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"),
+               tasks_root=tmp_path_factory.mktemp("tasks"))
     s.runs.sim_speed = 0.0
     yield s
     s.close()
@@ -29,10 +34,10 @@ def studio(tmp_path_factory):
 def fresh(s: Studio, task="hook_reach/1", seed=0, candidates=4, steps=6) -> Studio:
     assert s.jobs.wait(30)
     s.select_task(task, seed)
-    s.state.constraints.clear()
     s.state.shown = "1-4"
-    s.state.settings = S.Settings(candidates=candidates, steps=steps)
-    S.skeleton_changed(s.state)
+    # quick plans from untrained networks: one round, no refinement, no constraints
+    S.apply_params(s.state, PlanParams(alpha=1.0, constraints=(), candidates=candidates, steps=steps, rounds=1, refine=0))
+    s.state.sampler_seed = 0
     s.runs.executor_factory = s.runs.sim_executor
     s.log.clear()
     s.refresh()
@@ -66,6 +71,8 @@ def errors(s: Studio) -> list[str]:
 def test_opens_on_hook_reach_with_the_world_in_view(studio):
     s = studio
     assert s.state.task == "hook_reach/1" and s.task_panel.task.value == "hook_reach/1"
+    assert s.state.params == PlanParams() and s.params_panel.preset.value == "full"  # the table's planner
+    assert PRESET_NOTES["full"] in s.params_panel.note.content
     world = s.world.read()
     for o in s.state.scene.objects:
         assert s.view.poses[o.name].distance(world.get(o.name).pose)[0] < 1e-6  # the view shows the settled world
@@ -136,22 +143,73 @@ def test_drag_release_moves_settles_or_reverts(studio):
 
 def test_parameters_panel_builds_the_plan_parameters(studio):
     s = fresh(studio)
-    p = s.params_panel
-    p.gamma.value = 0.3
+    p, f = s.params_panel, s.params_panel.fields
+    f["gamma"].value = 0.3
     p.per_link.value = True
     assert len(p.link_sliders) == 3 and all(sl.value == 0.3 for sl in p.link_sliders)
     p.link_sliders[1].value = 0.9
-    p.alpha.value = 4.0
-    p.start_guidance.value = 1.5
-    p.candidates.value = 7
+    f["alpha"].value = 4.0
+    f["start_guidance"].value = 1.5
+    f["candidates"].value = 7
     p.seed.value = 11
-    p.sampler.value = "ancestral"
-    assert p.steps.value == 128  # the sampler's default step count
-    p.steps.value = 9
+    f["sampler"].value = "ancestral"
+    assert f["steps"].value == 128  # the sampler's default step count
+    f["steps"].value = 9
     params = S.plan_params(s.state)
     assert params.gammas == (0.3, 0.9, 0.3, 0.3) and params.gamma == 0.3 and params.alpha == 4.0
-    assert params.sampler == "ancestral" and params.num_steps == 9 and params.candidates == 7 and s.state.settings.seed == 11
+    assert params.sampler == "ancestral" and params.num_steps == 9 and params.candidates == 7 and s.state.sampler_seed == 11
     assert params.start_guidance == 1.5
+    f["candidates"].value = 0  # the planner refuses it: named, and the box put back
+    assert "candidates must be at least 1" in errors(s)[-1] and f["candidates"].value == 7 and s.state.params.candidates == 7
+
+
+# Every PlanParams field through its widget, a value away from the full preset's (sampler before steps: switching resets them).
+THROUGH_WIDGETS = {"gamma": 0.35, "alpha": 2.5, "sampler": "ancestral", "steps": 17, "corrector": 2, "start_guidance": 1.5,
+                   "candidates": 5, "rounds": 2, "rank_checks": False, "rollout_check": False, "refine": 7,
+                   "places_from_states": False, "grasps_on_handle": False}
+
+
+def test_every_plan_parameter_round_trips_through_the_parameters_tab(studio):
+    s = fresh(studio)
+    p = s.params_panel
+    fields = [f for f in S.PARAM_FIELDS if f not in ELSEWHERE]
+    assert list(p.fields) == fields and set(THROUGH_WIDGETS) == set(fields) and set(WIDGETS) == set(fields)
+    for name, value in THROUGH_WIDGETS.items():
+        p.fields[name].value = value
+    p.per_link.value = True
+    p.link_sliders[0].value = 0.8
+    c = s.constraints_panel
+    c.kind.value = "clear_places"
+    click(c.add)
+    got = S.plan_params(s.state)
+    assert {name: getattr(got, name) for name in THROUGH_WIDGETS} == THROUGH_WIDGETS
+    assert got.gammas == (0.8, 0.35, 0.35, 0.35) and got.constraints[0]["kind"] == "clear_places" and got.trace
+    assert p.preset.value == "custom" and "differs from full in" in p.note.content
+    odd = PlanParams.preset("paper", **{**THROUGH_WIDGETS, "gamma": 0.6, "gammas": [0.2, 0.4, 0.6, 0.8]})
+    s.edit_params(lambda st: S.apply_params(st, odd))  # and back: the state into every widget
+    for name, handle in p.fields.items():
+        assert handle.value == shown_value(odd, name), name
+    assert p.per_link.value and [sl.value for sl in p.link_sliders] == [0.2, 0.4, 0.6]
+    assert S.plan_params(s.state) == dataclasses.replace(odd, trace=True)
+
+
+def test_presets_in_the_parameters_tab(studio):
+    s = fresh(studio)
+    p = s.params_panel
+    assert p.preset.value == "custom"  # fresh()'s quick settings
+    p.preset.value = "paper"
+    assert s.state.params == PlanParams.preset("paper") and PRESET_NOTES["paper"] in p.note.content
+    assert not p.fields["rank_checks"].value and p.fields["rounds"].value == 1 and not s.constraints_panel.entries
+    p.preset.value = "full"
+    assert s.state.params == PlanParams() and p.fields["refine"].value == 200 and len(s.constraints_panel.entries) == 1
+    p.fields["rounds"].value = 1
+    assert p.preset.value == "custom" and s.state.params.rounds == 1 and "rounds" in p.note.content
+    p.preset.value = "custom"  # not a choice: the dropdown says what the fields are
+    assert p.preset.value == "custom" and s.state.params.rounds == 1
+    p.fields["rounds"].value = 3
+    assert p.preset.value == "full"
+    s.constraints_panel.entries[0]["fields"]["weight"].value = "10"  # the preset's constraint edited
+    assert p.preset.value == "custom"
 
 
 def test_constraints_panel_edits_checks_and_draws(studio):
@@ -213,7 +271,7 @@ def test_plan_progress_player_and_candidates(studio):
 
 def test_a_second_plan_is_refused_cancel_and_live_streaming(studio):
     s = fresh(studio, candidates=8, steps=900)
-    s.state.settings.sampler = "ancestral"
+    s.update_params(sampler="ancestral", steps=900)
     click(s.plan_bar.plan)
     job = s.jobs.current
     assert job is not None and s.jobs.busy == "planning"
@@ -347,7 +405,7 @@ def test_send_to_robot_needs_an_address_a_connection_arming_and_a_confirmation(s
 def test_session_round_trip_through_the_panel(studio):
     s = fresh(studio, "constrained_packing/2", candidates=5, steps=5)
     s.state.constraints.append(S.ConstraintEntry({"kind": "spread_placements", "weight": 2.0}))
-    s.update_settings(gamma=0.25)
+    s.update_params(gamma=0.25, rollout_check=False, grasps_on_handle=False)
     plan = plan_now(s)
     s.player.choice.value = "rank 2"
     s.sessions_panel.name.value = "packing"
@@ -361,7 +419,8 @@ def test_session_round_trip_through_the_panel(studio):
     click(s.sessions_panel.load)
     st = s.state
     assert st.task == "constrained_packing/2" and st.scene == plan.scene and tuple(st.skeleton) == plan.skeleton
-    assert st.settings.gamma == 0.25 and [c.spec for c in st.constraints] == [{"kind": "spread_placements", "weight": 2.0}]
+    assert st.params.gamma == 0.25 and [c.spec for c in st.constraints] == [{"kind": "spread_placements", "weight": 2.0}]
+    assert not st.params.rollout_check and not st.params.grasps_on_handle and st.params == plan.params
     assert np.array_equal(st.plan.actions, chosen.actions)  # the chosen candidate is the saved plan
     assert np.array_equal(st.trace.frames[0], plan.trace[0]) and len(st.trace.frames) == len(plan.trace) + 1
     assert s.player.timeline.max == len(plan.trace) and "/chain" in s.chain_view._root.name
@@ -434,3 +493,71 @@ def test_send_to_robot_through_the_franka_backend_on_franky_sim(studio):
         assert not s.runs.robot_armed and s.executor_panel.send.disabled
         s.runs.robot.disconnect()
     s.runs.robot, s.runs.robot_armed = None, False
+
+
+def test_goal_editor_checks_live_and_shows_what_holds(studio):
+    s = fresh(studio)
+    g = s.goal_panel
+    assert len(g.goal_handles) == 1 and g.status.content == "✓ 1 predicate, 0 holding now"
+    assert "○ `inhand(yellow_box)`" in g.predicates.content and "✓ `beyondworkspace(yellow_box)`" in g.predicates.content
+    click(g.add)
+    assert len(g.goal_handles) == 2 and s.state.goal[1] == "on(hook, yellow_box)"
+    g.goal_handles[1]["predicate"].value = "free"
+    assert s.state.goal[1] == "free(hook)" and len(g.goal_handles[1]["args"]) == 1
+    g.goal_handles[1]["not"].value = True
+    assert s.state.goal[1] == "not free(hook)" and "○ `not free(hook)`" in g.predicates.content
+    g.goal_handles[1]["predicate"].value = "on"
+    g.goal_handles[1]["args"][1].value = "table"
+    assert s.state.goal[1] == "not on(hook, table)" and "0 holding now" in g.status.content  # the hook lies on the table
+    click(g.goal_handles[1]["remove"])
+    click(g.goal_handles[0]["remove"])
+    assert s.state.goal == [] and g.status.content.startswith("✗ no goal predicates")
+    click(g.reset)
+    assert s.state.goal == ["inhand(yellow_box)"]
+
+
+def test_save_and_load_a_task_file_through_the_panel(studio):
+    s = fresh(studio, "hook_reach/2")
+    g = s.goal_panel
+    assert g.name.value == "custom/hook_reach/2" and g.description.value == TASKS["hook_reach/2"].description
+    g.goal_handles[0]["args"][1].value = "table"  # on(yellow_box, table): pulled in and set down
+    s.edit_skeleton(lambda st: S.remove_step(st, 4))
+    s.edit_skeleton(lambda st: S.add_step(st, "place"))
+    s.task_panel.step_handles[4]["args"][1].value = "table"
+    g.name.value = "mine/pull_in"
+    g.description.value = "Pull the yellow box in and set it on the table."
+    click(g.save)
+    path = s.tasks_root / "mine_pull_in.json"
+    assert s.log[-1][:2] == ("Task saved", str(path)) and path.read_text() == dumps(load_task(path))
+    assert "mine_pull_in.json" in g.files.options
+    s.task_panel.task.value = "hook_reach/1"
+    (s.tasks_root / "broken.json").write_text('{"name": "broken", "objects": []}')
+    g.refresh_list()
+    g.files.value = "broken.json"
+    before = (s.state.task, s.state.scene, list(s.state.skeleton), list(s.state.goal))
+    click(g.load)
+    assert "Task not loaded" in errors(s)[-1] and "broken.json" in errors(s)[-1]
+    assert (s.state.task, s.state.scene, list(s.state.skeleton), list(s.state.goal)) == before  # nothing lost
+    g.files.value = "mine_pull_in.json"
+    click(g.load)
+    st = s.state
+    assert st.task == "mine/pull_in" and st.goal == ["on(yellow_box, table)"] and str(st.skeleton[-1]) == "place(yellow_box, table)"
+    assert s.task_panel.task.value == "mine/pull_in" and "mine/pull_in" in s.task_panel.task.options
+    assert g.goal_handles[0]["args"][1].value == "table" and "set it on the table" in s.task_panel.description.content
+    assert set(s.view.poses) == set(st.scene.names) and not st.custom
+    plan_now(s)  # the loaded task plans like any other
+    s.task_panel.task.value = "hook_reach/1"
+    s.task_panel.task.value = "mine/pull_in"  # the loaded task stays among the tasks
+    assert s.state.goal == ["on(yellow_box, table)"]
+
+
+def test_a_malformed_task_file_is_refused_before_anything_starts(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**TASKS["hook_reach/1"].to_json(), "goal": ["near(hook)"]}))
+    assert main(["--task-file", str(bad), "--untrained", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "bad.json.goal[0]" in err and "unknown predicate" in err
+    assert main(["--task-file", str(tmp_path / "none.json"), "--untrained"]) == 2
+    assert "no such task file" in capsys.readouterr().err
+    assert main(["--tasks", str(task_files.ASSETS / "tasks"), "--untrained"]) == 2
+    assert "not written from the studio" in capsys.readouterr().err

@@ -1,6 +1,8 @@
-"""The studio's plain functions, without a server: skeleton editing, parameters, constraints,
-chain decoding for the player, placements through the world, meshes."""
+"""The studio's plain functions, without a server: skeleton and goal editing, parameters and presets,
+constraints, sessions and task files, chain decoding for the player, placements through the world, meshes."""
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -9,21 +11,29 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.planning.planner import PlanningError
+from gsc.planning.planner import PRESETS, PlanningError, PlanParams
 from gsc.planning.problem import build
 from gsc.world import encoding as E
 from gsc.world.poses import to_matrix
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.tasks import TASKS, sample_scene
+from gsc.world.tasks import TASKS, TaskError, dumps, load_task, read_task, sample_scene
 from studio import geometry as G
+from studio import sessions as sessions_io
 from studio import state as S
+from studio import task_files
 from studio.chain import ChainSpec, chain_frame, object_poses, parse_ranks
 from studio.placement import PlacementError, place, settled
 
 
 @pytest.fixture
 def state():
-    return S.new_state("hook_reach/1", 0, sample_scene("hook_reach/1", 0))
+    return S.new_state(TASKS["hook_reach/1"], 0, sample_scene("hook_reach/1", 0), PlanParams(constraints=()))
+
+
+# Every PlanParams field away from its default (the test below fails for a new field until it is added here).
+ODD = PlanParams(gamma=0.3, gammas=(0.1, 0.2, 0.3, 0.4), alpha=2.5, constraints=({"kind": "clear_places", "min_distance": 0.05},),
+                 sampler="ancestral", steps=17, corrector=2, start_guidance=1.5, candidates=5, rounds=2, rank_checks=False,
+                 rollout_check=False, refine=7, places_from_states=False, grasps_on_handle=False, trace=True)
 
 
 def test_skeleton_edits_are_validated_live(state):
@@ -60,18 +70,33 @@ def test_argument_dropdowns_offer_the_kinds_a_primitive_takes(state):
 
 
 def test_gammas_follow_the_skeleton_and_build_plan_params(state):
-    assert state.settings.gammas == [0.5] * 4
-    state.settings.per_link, state.settings.gammas = True, [0.1, 0.2, 0.3, 0.4]
+    assert state.params.gammas is None
+    S.set_per_link(state, True)
+    assert state.params.gammas == (0.5,) * 4
+    for k, g in enumerate((0.1, 0.2, 0.3, 0.4)):
+        S.set_link_gamma(state, k, g)
     S.add_step(state)
-    assert state.settings.gammas == [0.1, 0.2, 0.3, 0.4, 0.5]
+    assert state.params.gammas == (0.1, 0.2, 0.3, 0.4, 0.5)
     S.remove_step(state, 4)
     params = S.plan_params(state)
     assert params.gammas == (0.1, 0.2, 0.3, 0.4) and params.trace
-    S.set_sampler(state, "ancestral")
-    assert state.settings.steps == 128 and S.plan_params(state).num_steps == 128
-    state.settings.gamma = 1.5
-    with pytest.raises(PlanningError, match="gamma"):
-        S.plan_params(state)
+    S.set_per_link(state, False)
+    assert S.plan_params(state).gammas is None
+    S.set_params(state, sampler="ancestral")
+    assert state.params.steps is None and S.plan_params(state).num_steps == 128  # the sampler's own default
+    S.set_params(state, steps=40)
+    assert state.params.steps == 40
+    S.set_params(state, sampler="fast")
+    assert state.params.num_steps == 10
+    S.set_params(state, steps=10)  # the default count is the default
+    assert state.params.steps is None
+    before = state.params
+    for bad, message in (({"gamma": 1.5}, "gamma"), ({"candidates": 0}, "candidates"), ({"gama": 0.3}, "unknown plan parameter")):
+        with pytest.raises(PlanningError, match=message):
+            S.set_params(state, **bad)
+        assert state.params == before  # a refused value changes nothing
+    with pytest.raises(PlanningError, match="sampler seed"):
+        S.set_sampler_seed(state, -1)
 
 
 def test_constraints_are_checked_against_the_library_scene_and_chain(state):
@@ -113,19 +138,55 @@ def test_every_constraint_kind_starts_from_a_usable_spec_and_refinement_reaches_
         assert spec["kind"] == kind
     clear = S.add_constraint(state, "clear_places")
     assert clear.error is None  # hook_reach/1 sets the hook down once
-    state.settings.refine, state.settings.rounds, state.settings.start_guidance = 150, 3, 2.0
+    S.set_params(state, refine=150, rounds=3, start_guidance=2.0)
     params = S.plan_params(state)
     assert params.refine == 150 and params.rounds == 3 and params.constraints[0]["kind"] == "clear_places"
     assert params.start_guidance == 2.0
-    state.settings.refine, state.settings.places_from_states = 0, False
+    S.set_params(state, refine=0, places_from_states=False, start_guidance=0.0)
     assert not S.plan_params(state).places_from_states
-    state.settings.start_guidance = 0.0
     S.apply_params(state, params)
-    assert state.settings.refine == 150 and state.settings.rounds == 3 and state.settings.places_from_states
-    assert state.settings.start_guidance == 2.0
-    state.settings.start_guidance = float("nan")
+    assert state.params.refine == 150 and state.params.rounds == 3 and state.params.places_from_states
+    assert state.params.start_guidance == 2.0 and [c.spec for c in state.constraints] == [dict(params.constraints[0])]
     with pytest.raises(PlanningError, match="start_guidance"):
+        S.set_params(state, start_guidance=float("nan"))
+
+
+def test_presets_set_every_field_and_an_edit_makes_them_custom(state):
+    assert S.preset_name(state) == "custom"  # the fixture's: the full preset without its constraint
+    for name in PRESETS:
+        S.apply_preset(state, name)
+        assert S.preset_name(state) == name and S.plan_params(state) == PlanParams.preset(name, trace=True)
+        assert [c.spec for c in state.constraints] == [dict(c) for c in PlanParams.preset(name).constraints]
+    S.apply_preset(state, "full")
+    S.set_params(state, rounds=1)
+    assert S.preset_name(state) == "custom"
+    S.set_params(state, rounds=3)
+    assert S.preset_name(state) == "full"
+    S.set_constraint_field(state, 0, "min_distance", "0.05")  # the preset's clear_places, edited
+    assert S.preset_name(state) == "custom" and state.params.constraints[0]["min_distance"] == 0.05
+    S.set_constraint_field(state, 0, "min_distance", "-1")  # does not parse: the params keep the last good one
+    assert S.preset_name(state) == "custom" and state.params.constraints[0]["min_distance"] == 0.05
+    with pytest.raises(PlanningError, match="constraint 1: .*min_distance"):
         S.plan_params(state)
+    S.remove_constraint(state, 0)
+    assert state.params.constraints == () and S.preset_name(state) == "custom"
+    S.apply_preset(state, "paper")
+    S.set_per_link(state, True)
+    assert S.preset_name(state) == "custom"
+    with pytest.raises(PlanningError, match="unknown preset"):
+        S.apply_preset(state, "fastest")
+
+
+def test_every_plan_parameter_survives_a_session(state, tmp_path):
+    default = PlanParams()
+    assert all(getattr(ODD, name) != getattr(default, name) for name in S.PARAM_FIELDS)
+    S.apply_params(state, ODD)
+    assert S.plan_params(state) == ODD
+    path = sessions_io.save(state, "odd", tmp_path)
+    assert json.loads((path / "session.json").read_text())["params"] == ODD.to_json()
+    other = S.new_state(TASKS["hook_reach/1"], 3, sample_scene("hook_reach/1", 3))
+    sessions_io.apply(other, sessions_io.read(path))
+    assert S.plan_params(other) == ODD and other.goal == list(TASKS["hook_reach/1"].goal)
 
 
 def test_field_text_round_trip():
@@ -243,3 +304,87 @@ def test_shown_ranks_map_through_the_ranking_and_fit_the_plan(state):
     state.shown = "2-3"
     assert S.shown_candidates(state) == [1, 2]
     assert S.Trace(spec, []).serial != state.trace.serial
+
+
+def test_goal_predicates_are_edited_and_checked_live(state):
+    assert state.goal == ["inhand(yellow_box)"] and S.goal_status(state) == (True, "1 predicate, 0 holding now")
+    assert S.goal_options(state.scene, "on") == [["hook", "yellow_box"], ["hook", "yellow_box", "table"]]
+    S.add_goal(state, "on")
+    assert state.goal[1] == "on(hook, yellow_box)"  # the first objects that fit, none named twice
+    S.set_goal(state, 1, "on", ("hook", "table"))
+    S.set_goal(state, 0, "free", ("hook",), negated=True)
+    assert state.goal == ["not free(hook)", "on(hook, table)"]
+    assert S.atom_status(state.scene, "on(hook, table)") == (None, True) and S.atom_status(state.scene, "not free(hook)") == (None, False)
+    state.goal.append("on(hook, hook)")
+    assert S.goal_status(state) == (False, "goal 3: 'on(hook, hook)' names 'hook' twice")
+    state.goal[2] = "on(lamp, hook)"
+    assert "no object named 'lamp'" in S.goal_status(state)[1]
+    S.remove_goal(state, 2)
+    assert S.make_goal(state.scene, "on", ("lamp", "table")) == "on(hook, table)"  # an object that is gone is replaced
+    with pytest.raises(KeyError, match="unknown predicate"):
+        S.add_goal(state, "near")
+    S.reset_goal(state)
+    assert state.goal == ["inhand(yellow_box)"]
+    state.goal.clear()
+    assert not S.goal_status(state)[0]
+
+
+def test_predicates_of_interest_say_what_holds_now(state):
+    rows = S.predicates_of_interest(state)
+    task = TASKS["hook_reach/1"]
+    assert [a for g, a, _ in rows if g == "initial"] == list(task.initial)
+    assert all(holds for g, _, holds in rows if g == "initial")  # a drawn scene meets them
+    assert [(a, holds) for g, a, holds in rows if g == "goal"] == [("inhand(yellow_box)", False)]
+    packing = S.new_state(TASKS["constrained_packing/1"], 0, sample_scene("constrained_packing/1", 0))
+    assert ("now", "on(blue_box, rack)", True) in S.predicates_of_interest(packing)
+
+
+def test_a_task_with_a_goal_is_saved_as_a_task_file_and_read_back(state, tmp_path):
+    S.set_goal(state, 0, "on", ("yellow_box", "table"))
+    S.add_step(state, "place")  # the skeleton ends with the box set down
+    S.set_step(state, 4, "place", ("yellow_box", "table"))
+    path = task_files.save(state, "custom/hook_down", tmp_path, "Pull the box in and set it down.")
+    assert path == tmp_path / "custom_hook_down.json" and path.read_text() == dumps(read_task(path))
+    task = load_task(path)  # what --task-file takes
+    assert task.name == "custom/hook_down" and task.goal == ("on(yellow_box, table)",)
+    assert task.objects == TASKS["hook_reach/1"].objects and task.initial == TASKS["hook_reach/1"].initial
+    assert task.skeleton[-1] == "place(yellow_box, table)" and len(task.skeleton) == 5
+    back, scene = task_files.read(path, state.seed)
+    assert back == task and scene == sample_scene(task, state.seed)
+    S.select_task(state, back, state.seed, scene)
+    assert state.task == "custom/hook_down" and state.known["custom/hook_down"] is back and state.goal == ["on(yellow_box, table)"]
+    assert task_files.list_files(tmp_path) == ["custom_hook_down.json"]
+
+
+def test_a_custom_scene_is_saved_from_the_workspace(state, tmp_path):
+    state.source = None  # e.g. a session of a task the studio does not know
+    task = task_files.to_task(state, "mine")
+    assert {r for _, r in task.objects} == {"workspace"}
+    assert set(task.initial) <= {f"{p}({o})" for o in state.scene.names for p in ("inworkspace", "free")}
+    assert task_files.default_name(state) == "custom/task"
+
+
+def test_task_files_refuse_what_the_library_would(state, tmp_path):
+    for name, edit, message in (
+        ("Bad Name", None, "not a task name"),
+        ("ok", lambda s: s.goal.clear(), "no goal predicates"),
+        ("ok", lambda s: S.move_step(s, 0, 1), "skeleton is not valid"),
+    ):
+        if edit:
+            edit(state)
+        with pytest.raises(TaskError, match=message):
+            task_files.save(state, name, tmp_path)
+    assert not list(tmp_path.iterdir())  # nothing written
+    with pytest.raises(TaskError, match="not written from the studio"):
+        task_files.save(state, "ok", task_files.ASSETS / "tasks")
+    bad = tmp_path / "bad.json"
+    doc = TASKS["hook_reach/1"].to_json()
+    for change, message in ((lambda d: d["goal"].append("near(hook)"), r"bad.json.goal\[1\]: .*unknown predicate"),
+                            (lambda d: d["objects"][0].__setitem__("region", "moon"), "unknown region 'moon'"),
+                            (lambda d: d["skeleton"].reverse(), r"bad.json.skeleton\[0\]")):
+        edited = json.loads(json.dumps(doc))
+        change(edited)
+        bad.write_text(json.dumps(edited))
+        with pytest.raises(TaskError, match=message):
+            task_files.read(bad, 0)
+    assert dataclasses.replace(TASKS["hook_reach/1"]) == TASKS["hook_reach/1"]
