@@ -70,6 +70,12 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
+def text_box(page, label: str):
+    """The text box in the row labelled `label` (viser ties no label to a text box, so `get_by_label` misses it)."""
+    row = page.locator("label", has_text=label).first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+    return row.locator("input").first
+
+
 def wait_for(predicate, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -78,7 +78,7 @@ def resized(values: list[float], n: int, fill: float) -> list[float]:
 def new_state(task: Task, seed: int, scene: Scene, params: PlanParams | None = None) -> StudioState:
     """A state on `task`'s scene (drawn with `seed`), its skeleton and goal, planning with `params` (the full preset)."""
     state = StudioState(scene=scene, source=task, seed=seed, skeleton=list(task.steps), goal=list(task.goal))
-    state.known.setdefault(task.name, task)
+    state.known[task.name] = task
     apply_params(state, params or PlanParams())
     return state
 

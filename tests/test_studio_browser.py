@@ -1,5 +1,5 @@
-"""The studio in headless Chromium (software WebGL): the end-to-end flow a person goes through, several
-browsers on one state, and a browser that leaves mid-plan."""
+"""The studio in headless Chromium (software WebGL): the end-to-end flow a person goes through, presets
+and a task file made and opened again, several browsers on one state, and a browser that leaves mid-plan."""
 
 import os
 import time
@@ -7,8 +7,10 @@ import time
 import pytest
 import viser
 
+from gsc.planning.planner import PRESET_NOTES, PlanParams
 from studio import app as studio_app
 from studio import browser as B
+from studio import state as S
 from studio.app import Studio
 from gsc.models.untrained import untrained_library
 
@@ -19,12 +21,19 @@ pytestmark = pytest.mark.skipif(why is not None, reason=why or "")
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory):
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"))
-    s.update_settings(candidates=8)
+    s = Studio(server, untrained_library(), sessions_root=tmp_path_factory.mktemp("sessions"),
+               tasks_root=tmp_path_factory.mktemp("tasks"))
+    quick(s)
     s.runs.sim_speed = 4.0
     yield s
     s.close()
     server.stop()
+
+
+def quick(s: Studio) -> None:
+    """The paper's planner with 8 candidates: plans from the untrained networks in a fraction of a second."""
+    s.edit_params(lambda st: S.apply_preset(st, "paper"))
+    s.update_params(candidates=8)
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +61,7 @@ def test_end_to_end_plan_scrub_simulate_screenshot(studio, page, tmp_path):
     B.wait_for(lambda: s.state.task == "hook_reach/2", 30, "the task to change")
     page.get_by_role("button", name="Plan").click()
     page.get_by_text("Plan ready").first.wait_for(timeout=60_000)
-    assert s.state.plan is not None and len(s.state.trace.frames) == s.state.settings.steps + 1
+    assert s.state.plan is not None and len(s.state.trace.frames) == s.state.params.num_steps + 1
     page.get_by_role("tab", name="Player").click()
     timeline = page.get_by_role("slider").first
     timeline.focus()
@@ -70,6 +79,40 @@ def test_end_to_end_plan_scrub_simulate_screenshot(studio, page, tmp_path):
     out = os.environ.get("GSC_SCREENSHOTS") or str(tmp_path)
     page.screenshot(path=os.path.join(out, "e2e.png"))
     assert B.blankness(B.canvas_png(page)) < 0.9  # the 3D canvas shows the scene, not one flat colour
+
+
+def test_presets_and_a_task_with_a_goal_saved_and_loaded(studio, page):
+    s = studio
+    assert s.jobs.wait(60)
+    page.get_by_role("tab", name="Parameters").click()
+    B.choose(page, "Preset", "full")
+    B.wait_for(lambda: s.state.params == PlanParams(), 30, "the full preset")
+    page.get_by_text(PRESET_NOTES["full"]).first.wait_for(timeout=30_000)
+    refine, rounds = page.get_by_label("Refine steps").first, page.get_by_label("Rounds").first
+    B.wait_for(lambda: refine.input_value() == "200" and rounds.input_value() == "3", 30, "the fields to follow the preset")
+    rounds.fill("1")
+    B.wait_for(lambda: s.state.params.rounds == 1, 30, "the edit to reach the state")
+    B.wait_for(lambda: page.get_by_label("Preset").first.input_value() == "custom", 30, "the preset to say custom")
+    page.get_by_text("differs from full in rounds").first.wait_for(timeout=30_000)
+    quick(s)
+
+    page.get_by_role("tab", name="Task").click()
+    page.get_by_role("button", name="Add goal predicate").click()
+    B.wait_for(lambda: len(s.state.goal) == len(s.state.source.goal) + 1, 30, "a goal predicate to be added")
+    goal = list(s.state.goal)
+    B.text_box(page, "Task name").fill("browser/made")
+    B.wait_for(lambda: s.goal_panel.name.value == "browser/made", 30, "the task's name")
+    page.get_by_role("button", name="Save task").click()
+    B.wait_for(lambda: (s.tasks_root / "browser_made.json").exists(), 60, "the task file")
+    page.get_by_text("Task saved").first.wait_for(timeout=30_000)
+    B.choose(page, "Task", "hook_reach/3")
+    B.wait_for(lambda: s.state.task == "hook_reach/3", 60, "another task")
+    B.choose(page, "Task files", "browser_made.json")
+    page.get_by_role("button", name="Load task").click()
+    B.wait_for(lambda: s.state.task == "browser/made", 60, "the task file to load")
+    assert s.state.goal == goal and s.goal_panel.status.content.startswith("✓")
+    page.get_by_text("Task loaded").first.wait_for(timeout=30_000)
+    B.wait_for(lambda: page.get_by_label("Task").first.input_value() == "browser/made", 30, "the task dropdown to follow")
 
 
 def traced(s) -> int:

@@ -10,6 +10,7 @@ import urllib.request
 
 import pytest
 
+from gsc.world.tasks import TASK_ROOT
 from studio import bench, make_examples
 from studio import sessions as sessions_io
 from studio.app import main
@@ -18,14 +19,15 @@ from studio.app import main
 def test_gsc_studio_loads_models_serves_and_prints_its_address(tiny_models):
     command = [shutil.which("gsc-studio")] if shutil.which("gsc-studio") else [sys.executable, "-m", "studio.app"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([*command, "--port", "0", "--models", str(tiny_models), "--task", "hook_reach/2"],
+    task_file = str(TASK_ROOT / "hook_reach_2.json")
+    proc = subprocess.Popen([*command, "--port", "0", "--models", str(tiny_models), "--task-file", task_file, "--preset", "paper"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         deadline, line = time.monotonic() + 120, ""
         while time.monotonic() < deadline and "http://" not in line:
             line = proc.stdout.readline()
             assert line or proc.poll() is None, "gsc-studio exited early"
-        assert "GSC Studio on http://127.0.0.1:" in line and "hook_reach/2" in line
+        assert "GSC Studio on http://127.0.0.1:" in line and "task hook_reach/2" in line and "preset paper" in line
         url = line.split()[3]
         page = urllib.request.urlopen(url, timeout=30).read().decode()
         assert page.lstrip().lower().startswith("<!doctype html>")
@@ -37,7 +39,7 @@ def test_gsc_studio_loads_models_serves_and_prints_its_address(tiny_models):
 def test_command_line_reports_missing_models(tmp_path, capsys):
     assert main(["--models", str(tmp_path), "--port", "0"]) == 2
     err = capsys.readouterr().err
-    assert "cannot load the skill models" in err and "no checkpoint config" in err and "--untrained" in err
+    assert err.startswith("error: cannot load the skill models") and "no checkpoint config" in err and "--untrained" in err
 
 
 def test_benchmark_measures_the_player_and_drags(tmp_path):
