@@ -15,6 +15,7 @@ from gsc.world import predicates as P
 
 from studio import state as S
 from studio import task_files
+from studio.widgets import new_folder, set_options
 
 if TYPE_CHECKING:
     from studio.app import Studio
@@ -66,12 +67,7 @@ class GoalPanel:
         self.refresh_list()
 
     def refresh_list(self) -> None:
-        names = tuple(task_files.list_files(self.studio.tasks_root)) or (NONE,)
-        if tuple(self.files.options) != names:
-            current = self.files.value
-            self.files.options = names
-            if current in names:
-                self.files.value = current
+        set_options(self.files, tuple(task_files.list_files(self.studio.tasks_root)) or (NONE,))
 
     def refresh(self) -> None:
         st = self.studio.state
@@ -92,11 +88,8 @@ class GoalPanel:
 
     def _rebuild_goal(self, marks: list[str]) -> None:
         studio, gui = self.studio, self.studio.server.gui
-        if self._goal_folder is not None:
-            self._goal_folder.remove()
+        self._goal_folder = new_folder(gui, self._goal_parent, self._goal_folder)
         self.goal_handles = []
-        with self._goal_parent:
-            self._goal_folder = gui.add_folder(None)
         with self._goal_folder:
             for i, (atom, mark) in enumerate(zip(studio.state.goal, marks)):
                 try:

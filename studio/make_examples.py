@@ -42,7 +42,7 @@ def make(root: Path, models: Path, candidates: int = 32, seed: int = 0) -> list[
             scene = settled(world, sample_scene(task, scene_seed))
             params = PlanParams(candidates=candidates, trace=True)
             p = plan(scene, TASKS[task].skeleton, params, torch.Generator().manual_seed(seed), library)
-            name = default_name(new_state(task, scene_seed, scene))
+            name = default_name(new_state(TASKS[task], scene_seed, scene))
             path = gs.save(gs.from_plan(name, p, task), root)
             result = executor.run(p.scene, p.skeleton, p.actions)
             bad = result.first_failure

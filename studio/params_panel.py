@@ -26,6 +26,7 @@ from gsc.planning.planner import PRESET_NOTES, PRESETS, SAMPLERS, PlanParams
 
 from studio import geometry as G
 from studio import state as S
+from studio.widgets import new_folder
 
 if TYPE_CHECKING:
     from studio.app import Studio
@@ -190,11 +191,8 @@ class ParamsPanel:
 
     def _rebuild_links(self, K: int, on: bool) -> None:
         gui, studio = self.studio.server.gui, self.studio
-        if self._links is not None:
-            self._links.remove()
+        self._links = new_folder(gui, self._links_parent, self._links, "gamma per link", visible=on and K > 1)
         self.link_sliders = []
-        with self._links_parent:
-            self._links = gui.add_folder("gamma per link", visible=on and K > 1)
         gammas = studio.state.params.link_gammas(K)
         with self._links:
             for k in range(max(K - 1, 0)):  # the last link has no shared state after it
@@ -234,11 +232,8 @@ class ConstraintsPanel:
 
     def _rebuild(self) -> None:
         studio, gui = self.studio, self.studio.server.gui
-        if self._list is not None:
-            self._list.remove()
+        self._list = new_folder(gui, self._parent, self._list)
         self.entries = []
-        with self._parent:
-            self._list = gui.add_folder(None)
         names = tuple(studio.state.scene.names)
         with self._list:
             for i, c in enumerate(studio.state.constraints):

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 from gsc.session import list_sessions
 
 from studio.sessions import default_name
+from studio.widgets import set_options
 
 if TYPE_CHECKING:
     from studio.app import Studio
@@ -35,12 +36,7 @@ class SessionsPanel:
         self.refresh_list()
 
     def refresh_list(self) -> None:
-        names = tuple(list_sessions(self.studio.sessions_root)) or (NONE,)
-        if tuple(self.sessions.options) != names:
-            current = self.sessions.value
-            self.sessions.options = names
-            if current in names:
-                self.sessions.value = current
+        set_options(self.sessions, tuple(list_sessions(self.studio.sessions_root)) or (NONE,))
 
     def refresh(self) -> None:
         name = default_name(self.studio.state)

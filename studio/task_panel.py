@@ -14,6 +14,7 @@ from gsc.world.primitives import PRIMITIVES
 
 from studio import state as S
 from studio.params_panel import number
+from studio.widgets import new_folder, set_options
 
 if TYPE_CHECKING:
     from studio.app import Studio
@@ -53,8 +54,7 @@ class TaskPanel:
 
     def refresh(self) -> None:
         st = self.studio.state
-        if tuple(self.task.options) != tuple(st.known):
-            self.task.options = tuple(st.known)
+        set_options(self.task, tuple(st.known))
         if st.task and self.task.value != st.task:
             self.task.value = st.task
         if number(self.seed, int) != st.seed:
@@ -72,11 +72,8 @@ class TaskPanel:
 
     def _rebuild_steps(self, bad: int | None) -> None:
         studio, gui = self.studio, self.studio.server.gui
-        if self._steps_folder is not None:
-            self._steps_folder.remove()
+        self._steps_folder = new_folder(gui, self._steps_parent, self._steps_folder)
         self.step_handles = []
-        with self._steps_parent:
-            self._steps_folder = gui.add_folder(None)
         with self._steps_folder:
             for i, step in enumerate(studio.state.skeleton):
                 mark = " ✗" if bad == i else ""

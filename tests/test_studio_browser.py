@@ -145,7 +145,7 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, 
     B.choose(a, "Task", "constrained_packing/1")
     B.wait_for(lambda: s.state.task == "constrained_packing/1", 60, "the task to change")
     B.wait_for(lambda: b.get_by_label("Task").first.input_value() == "constrained_packing/1", 60, "the second browser to follow")
-    s.update_settings(sampler="ancestral", steps=1024)
+    s.update_params(sampler="ancestral", steps=1024)
     a.get_by_role("button", name="Plan").click()
     B.wait_for(lambda: s.jobs.busy == "planning" and traced(s) > 2, 60, "planning to start")
     b.get_by_role("button", name="Plan").click()
@@ -159,7 +159,7 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, 
     b.get_by_role("button", name="Cancel").click()  # the other browser can still cancel it ...
     B.wait_for(lambda: s.jobs.busy is None, 60, "the plan to stop")
     assert s.status == "Planning cancelled." and s.log[-1][0] == "Planning cancelled"  # (told to a browser that left)
-    s.update_settings(sampler="fast", steps=10, candidates=4)
+    s.update_params(sampler="fast", steps=10, candidates=4)
     b.get_by_role("button", name="Plan").click()  # ... and plan again: the server is undisturbed
     b.get_by_text("Plan ready").first.wait_for(timeout=60_000)
     assert s.state.plan is not None and len(s.state.trace.frames) == 11
