@@ -561,3 +561,17 @@ def test_a_malformed_task_file_is_refused_before_anything_starts(tmp_path, capsy
     assert "no such task file" in capsys.readouterr().err
     assert main(["--tasks", str(task_files.ASSETS / "tasks"), "--untrained"]) == 2
     assert "not written from the studio" in capsys.readouterr().err
+
+
+def test_opens_on_a_task_from_a_file_with_a_preset(tmp_path):
+    path = tmp_path / "mine.json"
+    path.write_text(dumps(dataclasses.replace(TASKS["hook_reach/3"], name="mine/reach", goal=("on(yellow_box, table)",))))
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    s = Studio(server, untrained_library(), task=load_task(path), preset="paper", sessions_root=tmp_path, tasks_root=tmp_path)
+    try:
+        assert s.state.task == "mine/reach" and s.state.goal == ["on(yellow_box, table)"] and s.task_panel.task.value == "mine/reach"
+        assert s.state.params == PlanParams.preset("paper") and s.params_panel.preset.value == "paper"
+        assert not s.constraints_panel.entries and not s.params_panel.fields["rank_checks"].value
+    finally:
+        s.close()
+        server.stop()
