@@ -1,8 +1,8 @@
 """Sessions: a planning problem and its plan, saved as `sessions/NAME/session.json` + `trace.npz`.
 
 `session.json` (schema-versioned) holds the scene, the skeleton, the plan parameters (gamma,
-alpha, constraints, sampler, ...), the task it came from if any, and the chosen plan (actions,
-per-step scores); `trace.npz` holds the arrays (every candidate's actions, states and scores, the
+alpha, constraints, sampler, ...), the task it came from if any (its name, and the task itself, so a
+task from a file comes back whole), the goal, and the chosen plan (actions, per-step scores); `trace.npz` holds the arrays (every candidate's actions, states and scores, the
 ranking, and the denoising trace when recorded), read with `allow_pickle=False`. Loading checks
 everything and raises `SessionError` naming what is wrong, so a corrupt file never replaces a
 good state half-way.
@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from gsc.world import encoding as E
+from gsc.world import predicates as P
 from gsc.world.scene import Scene, SceneError
+from gsc.world.tasks import Task, TaskError
 from gsc.world.skeleton import Skeleton, SkeletonError, parse, to_json, validate
 
 SCHEMA = 1
@@ -42,6 +44,8 @@ class Session:
     task: str | None = None
     plan: dict[str, np.ndarray] | None = None  # ARRAYS (+ "trace"), as in gsc.planning.planner.Plan
     created: float = field(default_factory=time.time)
+    task_spec: Task | None = None  # the task itself, where it came from one
+    goal: tuple[str, ...] | None = None  # the goal predicates the problem is solved for
 
     def checks(self) -> dict[str, np.ndarray] | None:
         """The plan's physical checks per candidate by name, or None where it has none saved."""
@@ -56,13 +60,14 @@ class Session:
         return self.plan["candidate_actions"][i], self.plan["candidate_scores"][i]
 
 
-def from_plan(name: str, plan, task: str | None = None) -> Session:
+def from_plan(name: str, plan, task: str | None = None, task_spec: Task | None = None, goal=None) -> Session:
     """A Session of a gsc.planning.planner.Plan."""
     arrays = {k: getattr(plan, k) for k in ARRAYS}
     if plan.trace is not None:
         arrays["trace"] = plan.trace
     arrays.update({CHECK + name: values for name, values in (plan.checks or {}).items()})
-    return Session(name, plan.scene, plan.skeleton, plan.params.to_json(), task, arrays)
+    return Session(name, plan.scene, plan.skeleton, plan.params.to_json(), task, arrays, task_spec=task_spec,
+                   goal=None if goal is None else tuple(goal))
 
 
 def check_name(name: str) -> str:
@@ -82,6 +87,8 @@ def save(session: Session, root: str | Path = "sessions") -> Path:
         "scene": session.scene.to_json(),
         "skeleton": to_json(session.skeleton),
         "params": session.params,
+        "task_spec": None if session.task_spec is None else session.task_spec.to_json(),
+        "goal": None if session.goal is None else list(session.goal),
         "plan": None,
     }
     if session.plan is not None:
@@ -125,8 +132,21 @@ def load(path: str | Path) -> Session:
         raise SessionError(f"{doc_path}: skeleton: {e}") from None
     if not isinstance(doc["params"], dict):
         raise SessionError(f"{doc_path}: params must be an object")
+    try:
+        spec = None if doc.get("task_spec") is None else Task.from_json(doc["task_spec"], "task_spec")
+    except TaskError as e:
+        raise SessionError(f"{doc_path}: {e}") from None
+    goal = doc.get("goal")
+    if goal is not None:
+        if not isinstance(goal, list) or not all(isinstance(a, str) for a in goal):
+            raise SessionError(f"{doc_path}: goal must be a list of predicates")
+        try:
+            P.failing(scene, goal)  # names predicates and objects the scene has
+        except ValueError as e:
+            raise SessionError(f"{doc_path}: goal: {e}") from None
     plan = _load_arrays(directory, doc, len(skeleton)) if doc.get("plan") is not None else None
-    return Session(check_name(str(doc["name"])), scene, skeleton, doc["params"], doc.get("task"), plan, float(doc.get("created", 0.0)))
+    return Session(check_name(str(doc["name"])), scene, skeleton, doc["params"], doc.get("task"), plan, float(doc.get("created", 0.0)),
+                   spec, None if goal is None else tuple(goal))
 
 
 def _load_arrays(directory: Path, doc: dict, K: int) -> dict[str, np.ndarray]:

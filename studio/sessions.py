@@ -30,7 +30,7 @@ def to_session(state: S.StudioState, name: str) -> Session:
     """The current problem and (chosen) plan as a Session; SessionError when it cannot be saved."""
     gs.check_name(name)
     if state.plan is not None:
-        return gs.from_plan(name, S.chosen(state), state.task)  # the chosen candidate first in the ranking
+        return gs.from_plan(name, S.chosen(state), state.task, state.source, state.goal)  # the chosen candidate first in the ranking
     ok, message, _ = S.skeleton_status(state)
     if not ok:
         raise SessionError(f"the skeleton is not valid, so it cannot be saved: {message}")
@@ -38,7 +38,8 @@ def to_session(state: S.StudioState, name: str) -> Session:
         params = S.plan_params(state)
     except PlanningError as e:
         raise SessionError(f"the parameters cannot be saved: {e}") from None
-    return Session(name, state.scene, tuple(state.skeleton), params.to_json(), state.task, None)
+    return Session(name, state.scene, tuple(state.skeleton), params.to_json(), state.task, None, task_spec=state.source,
+                   goal=tuple(state.goal))
 
 
 def save(state: S.StudioState, name: str, root: str | Path) -> Path:
@@ -63,11 +64,14 @@ def read(path: str | Path) -> Loaded:
 
 
 def apply(state: S.StudioState, loaded: Loaded) -> None:
-    """Make the state the loaded session's (scene, skeleton, parameters, constraints, plan, trace); its task's
-    goal where the studio knows the task by name (a session holds the name only)."""
+    """Make the state the loaded session's (scene, skeleton, parameters, constraints, plan, trace), its task
+    (the one it carries, else the one the studio knows by its name) and its goal (else the task's)."""
     s = loaded.session
-    state.scene, state.source, state.skeleton = s.scene, state.known.get(s.task), list(s.skeleton)
-    state.goal = list(state.source.goal) if state.source is not None else []
+    source = s.task_spec or state.known.get(s.task)
+    if source is not None:
+        state.known[source.name] = source
+    state.scene, state.source, state.skeleton = s.scene, source, list(s.skeleton)
+    state.goal = list(s.goal) if s.goal is not None else list(source.goal) if source is not None else []
     state.custom = state.source is None or tuple(s.skeleton) != tuple(state.source.steps)
     state.start_scene = None
     S.apply_params(state, loaded.params)

@@ -82,3 +82,21 @@ def _edit_arrays(directory, **changes):
     with np.load(directory / "trace.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
     np.savez(directory / "trace.npz", **{**arrays, **changes})
+
+
+def test_a_session_carries_its_task_and_goal_whole(tmp_path):
+    from dataclasses import replace
+
+    from gsc.world.tasks import Task
+
+    mine = replace(TASKS["hook_reach/1"], name="mine/reach", goal=("inhand(yellow_box)", "not free(hook)"))
+    session = replace(make_session(), task=mine.name, task_spec=mine, goal=("inhand(yellow_box)",))
+    loaded = load(save(session, tmp_path))
+    assert loaded.task_spec == mine and isinstance(loaded.task_spec, Task) and loaded.goal == ("inhand(yellow_box)",)
+    doc = json.loads((tmp_path / "demo" / "session.json").read_text())
+    for bad, says in ((dict(doc, task_spec={**doc["task_spec"], "goal": ["holds(hook)"]}), "task_spec.goal\\[0\\]"),
+                      (dict(doc, goal=["inhand(green_box)"]), "goal: .*no object named 'green_box'"),
+                      (dict(doc, goal="inhand(hook)"), "goal must be a list")):
+        (tmp_path / "demo" / "session.json").write_text(json.dumps(bad))
+        with pytest.raises(SessionError, match=says):
+            load(tmp_path / "demo")

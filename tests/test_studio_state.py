@@ -388,3 +388,15 @@ def test_task_files_refuse_what_the_library_would(state, tmp_path):
         with pytest.raises(TaskError, match=message):
             task_files.read(bad, 0)
     assert dataclasses.replace(TASKS["hook_reach/1"]) == TASKS["hook_reach/1"]
+
+
+def test_a_session_brings_back_a_task_from_a_file_and_its_edited_goal(state, tmp_path):
+    path = task_files.save(state, "custom/reach", tmp_path, "The box pulled in.")
+    task, scene = task_files.read(path, state.seed)
+    S.select_task(state, task, state.seed, scene)
+    S.set_goal(state, 0, "inworkspace", ("yellow_box",))
+    saved = sessions_io.save(state, "from_file", tmp_path)
+    fresh = S.new_state(TASKS["hook_reach/2"], 1, sample_scene("hook_reach/2", 1))  # a studio that never saw the file
+    sessions_io.apply(fresh, sessions_io.read(saved))
+    assert fresh.task == "custom/reach" and fresh.source == task and fresh.known["custom/reach"] == task
+    assert fresh.goal == ["inworkspace(yellow_box)"] and fresh.scene == state.scene
