@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import logging
 import sys
 import threading
 import time
@@ -27,6 +28,7 @@ from gsc.world.layout import SamplingError
 from gsc.world.sim import TableWorld
 from gsc.world.tasks import TASKS, sample_scene
 
+from studio import auth
 from studio import sessions as sessions_io
 from studio import state as S
 from studio.chain import ChainSpec, parse_ranks
@@ -119,12 +121,18 @@ class Studio:
                 panel.refresh()
             self._draw_chain()
 
+    def refuse(self, client, what: str, why: str | None) -> bool:
+        """If there is a `why`, tell the browser that asked and put back what it changed."""
+        if why:
+            self.notify(client, f"Cannot {what} now", why, error=True)
+            self.refresh()
+        return bool(why)
+
     def refuse_if_busy(self, client, what: str) -> bool:
+        """Refuse an edit while a job runs or the robot is armed (the armed plan is the one that runs)."""
         busy = self.jobs.busy
-        if busy:
-            self.notify(client, f"Cannot {what} now", f"{busy} is running: wait for it to finish or stop it.", error=True)
-            self.refresh()  # puts back what the browser changed
-        return bool(busy)
+        return self.refuse(client, what, f"{busy} is running: wait for it to finish or stop it." if busy
+                           else self.runs.armed_refusal())
 
     def _problem_changed(self) -> None:
         """The scene or skeleton changed: an earlier plan no longer applies."""
@@ -217,6 +225,8 @@ class Studio:
 
     def plan(self, client=None) -> Job | None:
         with self.lock:
+            if self.refuse(client, "plan", self.runs.armed_refusal()):
+                return None
             ok, message, _ = S.skeleton_status(self.state)
             if not ok:
                 self.notify(client, "Cannot plan", message, error=True)
@@ -316,8 +326,10 @@ class Studio:
             self.state.shown = text
             self._draw_chain()
 
-    def choose(self, rank: int) -> None:
+    def choose(self, rank: int, client=None) -> None:
         with self.lock:
+            if self.refuse(client, "choose another plan", self.runs.armed_refusal()):
+                return
             if self.state.plan is not None and 0 <= rank < len(self.state.plan.ranking):
                 self.state.rank = rank
 
@@ -393,12 +405,19 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser("gsc-studio", description="GSC Studio: plan, watch the denoising, simulate, in the browser")
     parser.add_argument("--host", default="127.0.0.1", help="interface to listen on (default: loopback only)")
     parser.add_argument("--port", type=int, default=8080)
+    parser.add_argument("--token", default=None, help=f"the token every browser must bring (default: ${auth.TOKEN_ENV}, "
+                        "else a new one when --host is not loopback; none on loopback)")
     parser.add_argument("--models", default=None, help="skill model folder (default: the shipped assets/models)")
     parser.add_argument("--sessions", default="sessions", help="where sessions are saved and listed")
     parser.add_argument("--task", default=DEFAULT_TASK, choices=list(TASKS))
     parser.add_argument("--seed", type=int, default=0, help="the opening scene's sampling seed")
     parser.add_argument("--untrained", action="store_true", help="small untrained networks instead of the models (a demo of the UI)")
     args = parser.parse_args(argv)
+    try:
+        token = auth.choose_token(args.host, args.token)
+    except ValueError as e:
+        print(f"gsc-studio: {e}", file=sys.stderr)
+        return 2
     if args.untrained:
         from gsc.models.untrained import untrained_library
 
@@ -410,10 +429,12 @@ def main(argv=None) -> int:
             print(f"gsc-studio: cannot load the skill models: {e}\n(train them, point --models at them, or try --untrained)",
                   file=sys.stderr)
             return 2
+    logging.basicConfig(format="%(asctime)s %(name)s: %(message)s")  # the gate's refusals
     with contextlib.redirect_stdout(io.StringIO()):  # viser's own banner: the studio prints its address below
-        server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+        served = auth.open_server(args.host, args.port, token)
+    server = served.server
     studio = Studio(server, library, task=args.task, seed=args.seed, sessions_root=args.sessions)
-    print(f"GSC Studio on http://{args.host}:{server.get_port()}  (task {args.task}, seed {args.seed}, "
+    print(f"GSC Studio on {served.url}  (task {args.task}, seed {args.seed}, "
           f"models in {library.precision}; Ctrl-C to stop)", flush=True)
     try:
         server.sleep_forever()
@@ -421,7 +442,7 @@ def main(argv=None) -> int:
         pass
     finally:
         studio.close()
-        server.stop()
+        served.stop()
     return 0
 
 

@@ -2,7 +2,9 @@
 step's outcome listed), and Send to robot through a robot backend.
 
 Both go through the one executor interface (`gsc.execution.base.Executor`). Nothing moves a robot
-without an address typed in, a connected and armed backend, and a confirmation in a dialog.
+without an address typed in, a connected and armed backend, and a confirmation in a dialog; the
+browser that armed it is the only one that may act here until its run ends (`studio.control`),
+the others may press Stop.
 """
 
 from __future__ import annotations
@@ -89,10 +91,11 @@ class ExecutorPanel:
         runs = studio.runs
         self.simulate.on_click(on(lambda e: runs.simulate(e.client)))
         self.stop.on_click(on(lambda e: runs.stop()))
-        self.speed.on_update(on(lambda e: setattr(runs, "sim_speed", float(self.speed.value))))
+        self.speed.on_update(on(lambda e: runs.set_value("sim_speed", float(self.speed.value), e.client)))
         self.back.on_click(on(lambda e: runs.back_to_start(e.client)))
         self.connect.on_click(on(lambda e: runs.connect(self.address.value, e.client)))
         self.armed.on_update(on(lambda e: runs.arm(bool(self.armed.value), e.client)))
+        self.robot_speed.on_update(on(lambda e: runs.set_value("robot_speed", float(self.robot_speed.value), e.client)))
         self.send.on_click(on(lambda e: runs.request_send(e.client)))
         self.stop_robot.on_click(on(lambda e: runs.stop()))
 
@@ -104,6 +107,9 @@ class ExecutorPanel:
         self.simulate.disabled = running is not None
         self.back.disabled = studio.state.start_scene is None or running is not None
         self.outcome.content = outcome_lines(runs.reports)
+        for handle, value in ((self.speed, runs.sim_speed), (self.robot_speed, runs.robot_speed)):
+            if handle.value != value:  # (puts back what a browser without control changed)
+                handle.value = value
         robot = runs.robot
         self.armed.disabled = robot is None
         if self.armed.value != runs.robot_armed:
@@ -112,7 +118,8 @@ class ExecutorPanel:
         if robot is None:
             self.robot_status.content = "*Not connected.*"
         else:
-            head = f"Connected to **{runs.robot_address}**, " + ("**armed**." if runs.robot_armed else "not armed.")
+            armed = f"**armed**, {runs.control.describe()}." if runs.control.held else "not armed."
+            head = f"Connected to **{runs.robot_address}**, " + armed
             self.robot_status.content = "\n\n".join([head, *(f"`{line}`" for line in runs.robot_log[-4:])])
 
     def confirm(self, client, on_confirm: Callable[[object], None]) -> None:

@@ -66,7 +66,7 @@ class PlayerPanel:
         self.play.on_click(on(lambda e: self.toggle()))
         self.shown.on_update(on(lambda e: studio.set_shown(self.shown.value, e.client)))
         self.show_chain.on_update(on(lambda e: studio.chain_view.set_visible(bool(self.show_chain.value))))
-        self.choice.on_update(on(lambda e: studio.choose(int(self.choice.value.split()[1]) - 1)))
+        self.choice.on_update(on(lambda e: studio.choose(int(self.choice.value.split()[1]) - 1, e.client)))
 
     # --- playback ---------------------------------------------------------------------------------
 

@@ -3,7 +3,8 @@
 `Runs` belongs to a `Studio` and does for the Run tab what the studio does for the others: its
 methods take the studio's lock, start background jobs (one at a time, through the studio's `Jobs`)
 and redraw. Both backends are `gsc.execution` executors; the simulation runs in a world of its own,
-so the studio's world (the scene being edited) is only touched once the run is over.
+so the studio's world (the scene being edited) is only touched once the run is over. Who may act
+on the Run tab is `studio.control`'s rule: the browser that armed the robot, until its run ends.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from gsc.planning.planner import PlanningError
 from gsc.world.sim import DT, TableWorld
 
 from studio import state as S
+from studio.control import ARMED, NOT_YOURS, Control
 from studio.executor_panel import RobotFactory, error_text, franka_backend
 from studio.worker import Busy, Job
 
@@ -36,10 +38,13 @@ class Runs:
         self.executor_factory = executor_factory or self.sim_executor
         self.robot_factory = robot_factory
         self.robot, self.robot_address, self.robot_armed = None, "", False
+        self.control = Control()
+        self.robot_speed = 0.2  # the Franka executor's speed factor for the next run
         self.robot_log: list[str] = []
         self._pending_send = False
         self.reports: list[StepReport] = []  # of the last run, one per step (the latest report of each)
         self.sim_speed = 1.0  # x real time; 0: as fast as the simulation runs
+        studio.server.on_client_disconnect(self.browser_left)
 
     def sim_executor(self, on_frame):
         from gsc.execution.sim import SimExecutor
@@ -54,11 +59,42 @@ class Runs:
             st.executor_panel.refresh()
             st.plan_bar.refresh()
 
+    # --- who may act --------------------------------------------------------------------------
+
+    def not_yours(self, client, what: str) -> bool:
+        """Refuse a Run-tab action to a browser that does not hold control (telling it, putting back what
+        it changed)."""
+        if self.control.permits(client):
+            return False
+        self.studio.notify(client, f"Cannot {what}", NOT_YOURS, error=True)
+        self.refresh()
+        return True
+
+    def armed_refusal(self) -> str | None:
+        """Why the plan, scene and skeleton cannot change now (None: they can)."""
+        return ARMED if self.control.held else None
+
+    def set_value(self, name: str, value, client=None) -> None:
+        """A Run-tab setting (`sim_speed`, `robot_speed`) from the panel, if this browser may."""
+        with self.studio.lock:
+            if not self.not_yours(client, "change the run's settings"):
+                setattr(self, name, value)
+
+    def browser_left(self, client) -> None:
+        """The browser in control went away: an idle armed robot is disarmed (no one else could); a run
+        goes on, with Stop open to every browser."""
+        with self.studio.lock:
+            if self.control.holds(client) and self.studio.jobs.busy != "robot run":
+                self.arm(False)
+                self.studio.notify(None, "Robot disarmed", f"browser {client.client_id}, which armed it, has left")
+
     # --- simulation -----------------------------------------------------------------------------
 
     def simulate(self, client=None) -> Job | None:
         st = self.studio
         with st.lock:
+            if self.not_yours(client, "simulate"):
+                return None
             try:
                 plan = S.chosen(st.state)
             except PlanningError as e:
@@ -114,6 +150,8 @@ class Runs:
             result = job.result
             if job.name == "robot run" and self.robot is not None:
                 self.robot_armed = bool(getattr(self.robot, "armed", False))  # the Franka executor disarms after a run
+            if job.name == "robot run" and not self.robot_armed:
+                self.control.release()
             if job.error is not None:
                 st.status = f"{what} failed: {error_text(job.error)}"
                 st.notify(job.client, f"{what} failed", error_text(job.error), error=True)
@@ -154,7 +192,7 @@ class Runs:
     def connect(self, address: str, client=None) -> None:
         st = self.studio
         with st.lock:
-            if st.refuse_if_busy(client, "connect to the robot"):
+            if self.not_yours(client, "connect to a robot") or st.refuse_if_busy(client, "connect to a robot"):
                 return
             address = address.strip()
             if not address:
@@ -174,16 +212,25 @@ class Runs:
             self.refresh()
 
     def arm(self, on: bool, client=None) -> None:
-        with self.studio.lock:
+        """Arm (this browser takes control) or disarm (it gives control back)."""
+        st = self.studio
+        with st.lock:
+            if self.not_yours(client, "arm or disarm the robot"):
+                return
+            if st.jobs.busy == "robot run":
+                st.notify(client, "Robot", "the robot is running the plan: press Stop robot", error=True)
+                return self.refresh()
             if self.robot is None:
                 self.robot_armed = False
+                self.control.release()
                 return self.refresh()
             try:
                 self.robot.arm() if on else self.robot.disarm()
                 self.robot_armed = on
             except Exception as e:
                 self.robot_armed = False
-                self.studio.notify(client, "Robot", error_text(e), error=True)
+                st.notify(client, "Robot", error_text(e), error=True)
+            self.control.take(client) if self.robot_armed else self.control.release()
             self.refresh()
 
     def _robot_says(self, line: str) -> None:
@@ -195,6 +242,8 @@ class Runs:
         """Send to robot: checked here, then confirmed in a dialog (`confirm_send`)."""
         st = self.studio
         with st.lock:
+            if self.not_yours(client, "send to the robot"):
+                return
             why = None
             if st.state.plan is None:
                 why = "there is no plan yet: press Plan first"
@@ -213,12 +262,14 @@ class Runs:
     def confirm_send(self, client=None) -> Job | None:
         st = self.studio
         with st.lock:
+            if self.not_yours(client, "send to the robot"):
+                return None
             if not self._pending_send or self.robot is None or not self.robot_armed:
                 return None
             self._pending_send = False
             plan, robot = S.chosen(st.state), self.robot
             if hasattr(robot, "speed"):
-                robot.speed = float(st.executor_panel.robot_speed.value)
+                robot.speed = float(self.robot_speed)
             try:
                 job = st.jobs.start("robot run", lambda j: self._run(j, robot, plan), lambda j: self._done(j, plan), client)
             except Busy as e:
