@@ -70,6 +70,12 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
+def field(page, label: str):
+    """The input of the GUI row labelled `label` (viser's text inputs are not tied to their labels)."""
+    row = page.locator(".mantine-Flex-root", has=page.get_by_text(label, exact=True))
+    return row.locator("input").first
+
+
 def wait_for(predicate, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

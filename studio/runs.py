@@ -192,7 +192,7 @@ class Runs:
     def connect(self, address: str, client=None) -> None:
         st = self.studio
         with st.lock:
-            if self.not_yours(client, "connect to a robot") or st.refuse_if_busy(client, "connect to a robot"):
+            if self.not_yours(client, "connect to the robot") or st.refuse_if_busy(client, "connect to the robot"):
                 return
             address = address.strip()
             if not address:
@@ -230,7 +230,10 @@ class Runs:
             except Exception as e:
                 self.robot_armed = False
                 st.notify(client, "Robot", error_text(e), error=True)
-            self.control.take(client) if self.robot_armed else self.control.release()
+            if self.robot_armed:
+                self.control.take(client)
+            else:
+                self.control.release()
             self.refresh()
 
     def _robot_says(self, line: str) -> None:

@@ -63,8 +63,10 @@ def test_a_browser_without_the_token_gets_no_panel_and_no_scene(gated, browser, 
         assert not s.server.get_clients()
     finally:
         page.close()
-    assert [r.getMessage() for r in caplog.records] == [
-        "refused GET / from 127.0.0.1: no token", "refused GET / from 127.0.0.1: a wrong token in the URL"]
+    logged = [r.getMessage() for r in caplog.records]
+    assert "refused GET / from 127.0.0.1: no token" in logged  # (and the browser's favicon.ico, refused the same)
+    assert "refused GET / from 127.0.0.1: a wrong token in the URL" in logged
+    assert all(m.startswith("refused GET /") for m in logged)
 
 
 def test_one_browser_arms_the_other_cannot_send_but_can_stop(gated, browser, world):
@@ -94,7 +96,7 @@ def test_one_browser_arms_the_other_cannot_send_but_can_stop(gated, browser, wor
             for page in (a, b):
                 page.get_by_role("tab", name="Run").click()
                 page.get_by_text("Robot", exact=True).first.click()  # unfold the Robot folder
-            a.get_by_label("Robot address").fill(sim.host)
+            B.field(a, "Robot address").fill(sim.host)
             B.wait_for(lambda: s.executor_panel.address.value == sim.host, 60, "the address to arrive")
             a.get_by_role("button", name="Connect").click()
             B.wait_for(lambda: s.runs.robot is not None, 60, "the robot to connect")

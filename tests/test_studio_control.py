@@ -110,7 +110,7 @@ def test_only_the_browser_that_armed_acts_on_the_run_tab_the_others_can_stop(stu
     assert last(s) == ("Cannot arm or disarm the robot", NOT_YOURS) and robot.armed and s.executor_panel.armed.value
     assert runs.simulate(B) is None and last(s)[0] == "Cannot simulate"
     runs.connect("10.0.0.3", B)
-    assert last(s)[0] == "Cannot connect to a robot" and runs.robot_address == "10.0.0.2"
+    assert last(s)[0] == "Cannot connect to the robot" and runs.robot_address == "10.0.0.2"
     runs.set_value("robot_speed", 1.0, B)
     assert last(s)[0] == "Cannot change the run's settings" and runs.robot_speed == 0.2
     assert s.executor_panel.robot_speed.value == 0.2  # what that browser moved is put back
