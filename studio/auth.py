@@ -148,10 +148,10 @@ def decide(token: str, cookie: str, request: Request) -> Decision:
 
 
 REFUSED_PAGE = (
-    "<!doctype html><html><head><meta charset='utf-8'><title>GSC Studio: token needed</title></head><body>"
-    "<p><b>GSC Studio</b> needs its token here. Open the address <code>gsc-studio</code> printed when it started "
-    "(it ends in <code>?token=...</code>), or ask whoever started it.</p></body></html>"
-).encode()
+    b"<!doctype html><html><head><meta charset='utf-8'><title>GSC Studio: token needed</title></head><body>"
+    b"<p><b>GSC Studio</b> needs its token here. Open the address <code>gsc-studio</code> printed when it started "
+    b"(it ends in <code>?token=...</code>), or ask whoever started it.</p></body></html>"
+)
 
 
 def _response(status: str, headers: dict[str, str], body: bytes = b"") -> bytes:

@@ -12,10 +12,10 @@ import urllib.error
 import urllib.request
 
 import pytest
+import viser
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-import viser
 from studio import auth
 
 TOKEN = "t0ken-for-the-tests-0123456789"
@@ -54,7 +54,7 @@ def test_the_rule_on_request_heads():
     assert auth.decide(TOKEN, c, head(f"/?token={TOKEN}")).redirect == "/"
     ok = auth.decide(TOKEN, c, head("/", Cookie=f"other=1; {c}={TOKEN}"))
     assert ok.allow and ok.redirect is None
-    ws = dict(Upgrade="websocket", Connection="Upgrade")
+    ws = {"Upgrade": "websocket", "Connection": "Upgrade"}
     assert auth.decide(TOKEN, c, head(f"/?token={TOKEN}", **ws)) == auth.Decision(True)
     assert auth.decide(TOKEN, c, head("/", Cookie=f"{c}={TOKEN}", Origin="http://127.0.0.1:8080", **ws)).allow
     assert refused(head("/", Cookie=f"{c}={TOKEN}", Origin="http://evil.example", **ws)).startswith("a websocket from another site")
