@@ -241,9 +241,18 @@ class Gate:
         try:
             head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), HEAD_TIMEOUT_S)
             request = parse_head(head)
-        except (asyncio.IncompleteReadError, asyncio.LimitOverrunError, asyncio.TimeoutError, ValueError) as e:
-            self.refused += 1
-            log.warning("refused a connection from %s: no readable HTTP request (%s)", peer, type(e).__name__)
+        except asyncio.IncompleteReadError as e:
+            if e.partial:  # (nothing at all: a browser's speculative connection, closed unused)
+                self._refuse_unread(peer, "it ended inside the request")
+            return
+        except asyncio.TimeoutError:
+            log.info("closed a connection from %s that sent no request in %.0f s", peer, HEAD_TIMEOUT_S)
+            return
+        except asyncio.LimitOverrunError:
+            self._refuse_unread(peer, "a request head over 64 KiB")
+            return
+        except ValueError as e:
+            self._refuse_unread(peer, str(e))
             return
         decision = decide(self.token, self.cookie, request)
         if not decision.allow:
@@ -268,6 +277,11 @@ class Gate:
             to_viser.cancel()
             await asyncio.gather(to_viser, return_exceptions=True)
             up_writer.close()
+
+
+    def _refuse_unread(self, peer: str, why: str) -> None:
+        self.refused += 1
+        log.warning("refused a connection from %s: no readable HTTP request (%s)", peer, why)
 
 
 async def _pump(src: asyncio.StreamReader, dst: asyncio.StreamWriter, half_close: bool = False) -> None:

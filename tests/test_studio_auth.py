@@ -5,6 +5,7 @@ import http.cookiejar
 import logging
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import time
@@ -85,14 +86,20 @@ def test_the_gate_refuses_page_and_websocket_without_the_token_and_logs_it(gated
     with pytest.raises(InvalidStatus, match="403"):  # the right cookie, from a page of another site
         connect(f"ws://127.0.0.1:{gated.port}/", subprotocols=PROTOCOL, open_timeout=10, origin="http://evil.example",
                 additional_headers={"Cookie": f"{auth.cookie_name(gated.port)}={TOKEN}"})
+    with socket.create_connection(("127.0.0.1", gated.port), timeout=10):
+        pass  # a connection that sends nothing (a browser's speculative one) is no refusal
+    with socket.create_connection(("127.0.0.1", gated.port), timeout=10) as raw:
+        raw.sendall(b"\x16\x03\x01 a TLS hello, say\r\n\r\n")
+        assert raw.recv(100) == b""  # closed unanswered
     refusals = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert refusals == [
         "refused GET / from 127.0.0.1: no token",
         "refused websocket / from 127.0.0.1: no token",
         "refused websocket / from 127.0.0.1: a wrong token in the cookie",
         "refused websocket / from 127.0.0.1: a websocket from another site (http://evil.example)",
+        "refused a connection from 127.0.0.1: no readable HTTP request (not an HTTP request)",
     ]
-    assert gated.gate.refused == 4 and not any(TOKEN in m for m in caplog.messages)  # the token is never logged
+    assert gated.gate.refused == 5 and not any(TOKEN in m for m in caplog.messages)  # the token is never logged
 
 
 def test_with_the_token_the_page_sets_a_cookie_and_the_websocket_gets_the_studio(gated):
