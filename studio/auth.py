@@ -326,9 +326,11 @@ class Served:
 
 def open_server(host: str, port: int, token: str | None, verbose: bool = False) -> Served:
     """viser on (host, port) as before when `token` is None; else viser on a free loopback port behind a
-    `Gate` on (host, port), and viser's share-URL requests (a tunnel around the gate) switched off."""
+    `Gate` on (host, port). Either way viser's share-URL requests are switched off: a public share URL
+    would open the studio to the internet, around the gate and around loopback alike."""
     if token is None:
         server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        _no_share_url(server)
         return Served(server, host, server.get_port())
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=verbose)
     try:

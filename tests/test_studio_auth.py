@@ -126,11 +126,16 @@ def unpacked(frame: bytes) -> bytes:
     return zstandard.ZstdDecompressor().decompress(frame[16:16 + packed], max_output_size=size)
 
 
-def test_share_urls_are_switched_off_behind_the_gate(gated):
-    """A share URL would tunnel to viser's own port, around the gate."""
+def test_share_urls_are_switched_off_behind_the_gate_and_on_loopback(gated):
+    """A share URL would tunnel to viser's own port, around the gate, or open a loopback studio to the internet."""
     from viser import _messages
 
     assert _messages.ShareUrlRequest not in gated.server._websock_server._incoming_handlers
+    plain = auth.open_server("127.0.0.1", 0, None)
+    try:
+        assert _messages.ShareUrlRequest not in plain.server._websock_server._incoming_handlers
+    finally:
+        plain.stop()
 
 
 def test_gsc_studio_prints_the_address_with_its_token_and_logs_refusals():

@@ -92,7 +92,11 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 bar.update()
             solved = 0
             for seed in range(config.oracle_seeds):
-                scene = sample_scene(task, seed)
+                try:
+                    scene = sample_scene(task, seed)
+                except SamplingError:  # no scene to solve: counts as unsolved (valid_scenes says why)
+                    bar.update()
+                    continue
                 start = time.perf_counter()
                 result = solve(scene, task.skeleton, task.goal, world, np.random.default_rng([config.seed, seed]))
                 seconds += time.perf_counter() - start
@@ -101,7 +105,7 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 bar.update()
             report["tasks"][name] = {"valid_scenes": valid / config.seeds, "oracle_success": solved / config.oracle_seeds}
     bar.close()
-    report["primitives_per_second"] = executions / seconds
+    report["primitives_per_second"] = executions / seconds if seconds else None
     report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed, "tasks": list(tasks),
                         "task_files": list(config.task_files), "primitives": config.primitives}
     return report
