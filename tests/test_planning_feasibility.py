@@ -14,9 +14,9 @@ from gsc.planning.feasibility import rank
 from gsc.world import encoding as E
 from gsc.world import objects as O
 from gsc.world import predicates as P
+from gsc.world.panda import MAX_WIDTH
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.primitives.pick import box_grasp_fits, width_across_fingers
-from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import Grasp, resting_pose
 from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
@@ -216,8 +216,8 @@ def test_a_push_that_needs_the_arm_down_next_to_its_base_is_out_of_reach():
     import math
 
     from gsc.planning.feasibility import strokes_in_reach
+    from gsc.world.panda import MIN_LOW_REACH
     from gsc.world.poses import Pose
-    from gsc.world.robot import MIN_LOW_REACH
 
     scene = sample_scene(TASKS["rearrangement_push/1"], 0)
     pick, push = PRIMITIVES["pick"], PRIMITIVES["push"]

@@ -57,7 +57,7 @@ from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.primitives.pick import box_grasp_fits, hand_levels
 from gsc.world.primitives.place import hand_room
-from gsc.world.robot import MIN_LOW_REACH
+from gsc.world.panda import MIN_LOW_REACH
 from gsc.world.scene import Scene, SceneObject
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]

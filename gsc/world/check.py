@@ -25,7 +25,7 @@ from gsc.world import predicates as P
 from gsc.world.oracle import solve
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene
-from gsc.world.sim import TableWorld, moved
+from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, validate
 from gsc.world.skill_scenes import VARIANTS, sample_skill_scene
 from gsc.world.layout import SamplingError
@@ -50,7 +50,7 @@ def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
     after = world.read()
     return all(
         d <= SETTLE_TOLERANCE[0] and a <= SETTLE_TOLERANCE[1]
-        for d, a in (moved(o.pose, after.get(o.name).pose) for o in scene.objects)
+        for d, a in (o.pose.distance(after.get(o.name).pose) for o in scene.objects)
     )
 
 

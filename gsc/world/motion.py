@@ -1,4 +1,4 @@
-"""Motion scripts: what a primitive compiles its parameters into.
+"""Motion scripts: what a primitive compiles its parameters into, and the record of running one.
 
 A script is a list of tool-point moves (straight lines in Cartesian space) and gripper
 commands. The simulation executes it with physics; the robot executor sends the same script to
@@ -7,7 +7,7 @@ a real arm, so what is simulated is what is sent.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from gsc.world.poses import Pose
 
@@ -81,3 +81,17 @@ class MotionScript:
             return MotionScript(str(data["primitive"]), tuple(data["args"]), tuple(cmds))
         except (KeyError, TypeError) as e:
             raise ValueError(f"malformed motion script: missing or bad field {e}") from None
+
+
+@dataclass
+class Record:
+    """What happened while a script ran: the contacts of the robot and its load, by phase."""
+
+    contacts: dict[str, set[str]] = field(default_factory=dict)  # phase -> names touched
+    grasped: str | None = None  # what the last grasp command caught
+    grasp_failure: str | None = None
+    missed: list[tuple[str, float]] = field(default_factory=list)  # (phase, tool error in m) of moves that fell short
+    steps: int = 0
+
+    def touched(self, phase: str) -> set[str]:
+        return self.contacts.get(phase, set())

@@ -26,6 +26,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
+from gsc.world.panda import MAX_WIDTH
 from gsc.world.poses import Pose, from_pybullet, to_pybullet
 
 ARM = tuple(range(7))
@@ -36,16 +37,10 @@ LOWER = np.array([-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671]
 UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
 FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 FINGER_FORCE = 40.0
-MAX_WIDTH = 0.08
 MAX_JOINT_SPEED = 1.0  # rad/s: where a move's joint path asks more of a joint, that stretch is taken more slowly
 CONTROL_EVERY = 2
 POSITION_GAIN = 1.0  # PyBullet's position-motor gains; softer gains let the tool lag by centimetres
 VELOCITY_GAIN = 1.0
-TOOL_YAW_AT_ZERO = math.pi / 4  # tool yaw minus the arm's azimuth when joint 7 is at zero
-# How close to the base's axis the tool point gets down to the table (3 cm up, pointing down): at
-# 0.24 m the arm reached to within 2 mm at azimuths -30, 0 and 30 degrees, at 0.20 m it stopped up
-# to 6.5 cm short, at 0.16 m 12 cm.
-MIN_LOW_REACH = 0.24
 
 
 class Panda:
@@ -150,11 +145,3 @@ class Panda:
     @property
     def target(self) -> np.ndarray:
         return self._target
-
-
-def canonical_gripper_yaw(yaw: float, azimuth: float) -> float:
-    """Of the two tool yaws that grasp alike (the hand is symmetric under a half turn), the one that
-    keeps joint 7 nearest the middle of its range for an arm pointing at `azimuth`."""
-    centre = azimuth + TOOL_YAW_AT_ZERO
-    k = round((centre - yaw) / math.pi)
-    return yaw + k * math.pi

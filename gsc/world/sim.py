@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as pb
 
 from gsc.world import objects as O
-from gsc.world.motion import Move, MotionScript
-from gsc.world.poses import Pose, angle_between, from_pybullet, to_pybullet
+from gsc.world.motion import Move, MotionScript, Record
+from gsc.world.poses import Pose, from_pybullet, to_pybullet
 from gsc.world.robot import CONTROL_EVERY, FINGERS, HAND_LINK, MAX_JOINT_SPEED, Panda
 from gsc.world.scene import GRIPPER_OPEN, HOME_JOINTS, WORLD_EXTENT, Grasp, Scene, SceneObject
 
@@ -27,20 +26,6 @@ TRANSIT_TOL = 0.04
 REST_CHECK_STEPS = 8
 MAX_GRASP_OFFSET = 0.3  # a held object farther from the tool than this has been torn out of the grasp
 FRICTION = {"box": 0.6, "hook": 0.4, "rack": 0.9, "table": 0.5}
-
-
-@dataclass
-class Record:
-    """What happened while a script ran: the contacts of the robot and its load, by phase."""
-
-    contacts: dict[str, set[str]] = field(default_factory=dict)  # phase -> names touched
-    grasped: str | None = None  # what the last grasp command caught
-    grasp_failure: str | None = None
-    missed: list[tuple[str, float]] = field(default_factory=list)  # (phase, tool error in m) of moves that fell short
-    steps: int = 0
-
-    def touched(self, phase: str) -> set[str]:
-        return self.contacts.get(phase, set())
 
 
 class TableWorld:
@@ -374,7 +359,3 @@ def _interpolate(a: Pose, b: Pose, s: float) -> Pose:
         qb = -qb
     q = qa + s * (qb - qa)  # normalised lerp: fine for the small rotations of one move
     return Pose.make(a.p + s * (b.p - a.p), q)
-
-
-def moved(before: Pose, after: Pose) -> tuple[float, float]:
-    return float(np.linalg.norm(before.p - after.p)), angle_between(before.orientation, after.orientation)

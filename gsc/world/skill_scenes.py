@@ -16,9 +16,9 @@ import numpy as np
 from gsc.world import objects as O
 from gsc.world import predicates as P
 from gsc.world.layout import SamplingError, sample_layout
+from gsc.world.panda import canonical_gripper_yaw
 from gsc.world.poses import Pose, top_down
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.robot import canonical_gripper_yaw
 from gsc.world.scene import Scene
 from gsc.world.sim import TableWorld
 from gsc.world.symbolic import SymbolicState

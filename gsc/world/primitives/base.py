@@ -1,4 +1,7 @@
-"""What every primitive shares: parameter scaling, argument checks, execution and the common failure tests."""
+"""What every primitive shares: parameter scaling, argument checks, execution and the common failure tests.
+
+A primitive is described and compiled here without the simulator: `execute` runs it in whatever
+`TableWorld` it is handed, so the skill models and the planner load without PyBullet."""
 
 from __future__ import annotations
 
@@ -6,16 +9,19 @@ import math
 import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gsc.world import objects as O
-from gsc.world.motion import RETREAT, TRANSIT, Move, MotionScript
+from gsc.world.motion import RETREAT, TRANSIT, Move, MotionScript, Record
+from gsc.world.panda import TOOL_YAW_AT_ZERO
 from gsc.world.poses import Pose, from_yaw, heading, multiply, wrap_angle
-from gsc.world.robot import TOOL_YAW_AT_ZERO
 from gsc.world.scene import Scene
-from gsc.world.sim import Record, TableWorld, moved
 from gsc.world.symbolic import SymbolicState
+
+if TYPE_CHECKING:
+    from gsc.world.sim import TableWorld
 
 ARC_STEP = 0.5  # rad of azimuth between via points of a transit
 ARC_MIN_RADIUS = 0.40  # m: transits keep this far from the base axis
@@ -172,7 +178,7 @@ def disturbance(before: Scene, after: Scene, keep) -> str | None:
     for o in before.objects:
         if o.name in keep:
             continue
-        d, a = moved(o.pose, after.get(o.name).pose)
+        d, a = o.pose.distance(after.get(o.name).pose)
         if d > DISTURB_TRANSLATION or a > DISTURB_ROTATION:
             return f"{o.name} was disturbed (moved {d * 100:.1f} cm, turned {math.degrees(a):.1f} deg)"
     return None

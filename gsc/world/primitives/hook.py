@@ -20,12 +20,11 @@ import numpy as np
 from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, STROKE, Move, MotionScript
+from gsc.world.motion import APPROACH, RETREAT, STROKE, Move, MotionScript, Record
 from gsc.world.poses import Pose, from_yaw
 from gsc.world.primitives.base import Primitive, at_height, travel
 from gsc.world.primitives.pick import hand_levels
 from gsc.world.scene import Scene
-from gsc.world.sim import Record, moved
 from gsc.world.symbolic import SymbolicState
 
 SLIDE_Z = O.HOOK_SIZE[2] / 2 + 0.005  # the hook's origin height while sliding: 5 mm above the table
@@ -202,7 +201,7 @@ class Push(HookStroke):
 
     def judge_result(self, before: Scene, after: Scene, args) -> str | None:
         obj, rack = args[0], args[2]
-        shift, turn = moved(before.get(rack).pose, after.get(rack).pose)
+        shift, turn = before.get(rack).pose.distance(after.get(rack).pose)
         if shift > RACK_STILL or turn > math.radians(5):
             return f"{rack} was moved ({shift * 100:.1f} cm)"
         if not P.under(after, obj, rack):

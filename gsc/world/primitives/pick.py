@@ -14,12 +14,11 @@ import numpy as np
 from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
+from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript, Record
+from gsc.world.panda import MAX_WIDTH, canonical_gripper_yaw
 from gsc.world.poses import Pose, heading, top_down
 from gsc.world.primitives.base import Primitive, at_height, travel
-from gsc.world.robot import MAX_WIDTH, canonical_gripper_yaw
 from gsc.world.scene import Scene
-from gsc.world.sim import Record
 from gsc.world.symbolic import SymbolicState
 
 FINGERTIP_DROP = 0.007  # the fingertips sit this far below the tool point ...

@@ -16,13 +16,12 @@ import numpy as np
 
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript
+from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript, Record
+from gsc.world.panda import MAX_WIDTH
 from gsc.world.poses import Pose, from_yaw
 from gsc.world.primitives.base import Primitive, at_height, travel
 from gsc.world.primitives.pick import hand_levels
-from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import Scene
-from gsc.world.sim import Record
 from gsc.world.symbolic import SymbolicState
 
 RELEASE_Z = 0.01  # the heuristic lets go this far above the target
