@@ -1,7 +1,7 @@
 """The Parameters tab: gamma (global and per link), alpha, sampler, steps, candidates, what is done to
 the drawn places (refinement, from states), seed; constraints.
 
-Constraints come from the library (`gsc.diffusion.constraints`): pick a kind, Add, then edit its
+Constraints come from the library (`gsc.planning.constraints`): pick a kind, Add, then edit its
 fields (objects from dropdowns, numbers and lists as text); every edit is checked at once and the
 library's message shown under it. Regions (inside_region, keep_away boxes and distances, pin
 targets) are drawn in the scene under `/constraints`.
@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gsc.diffusion.constraints import Constraint
+from gsc.planning.constraints import Constraint
 from gsc.planning.planner import SAMPLERS
 
 from studio import geometry as G

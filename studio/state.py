@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gsc.diffusion.constraints import Constraint
+from gsc.planning.constraints import Constraint
 from gsc.planning.planner import DEFAULT_STEPS, Plan, PlanningError, PlanParams
 from gsc.planning.problem import TableChainView, build
 from gsc.world import objects as O

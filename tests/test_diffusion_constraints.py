@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from gsc.diffusion.constraints import ClearPlaces, Constraint, InsideRegion, KeepAway, Pin, SpreadPlacements, compile_constraints
+from gsc.diffusion.constraints import Constraint, InsideRegion, KeepAway, Pin, SpreadPlacements, compile_constraints
 
 SPECS = [
     SpreadPlacements(),
@@ -17,8 +17,6 @@ SPECS = [
     KeepAway(node=1, obj="box", min_distance=0.1, low=(0.0, 0.0), high=(0.2, 0.2)),
     KeepAway(node=-1, obj="box", min_distance=0.1, other="hook", dims=3),
     Pin(node=0, obj="hook", value=(0.3, 0.4), scale=0.05),
-    ClearPlaces(),
-    ClearPlaces(min_distance=0.02, steps=(2, 4), weight=50.0),
 ]
 
 
@@ -69,7 +67,6 @@ def test_json_round_trip(spec):
         ({"kind": "pin", "node": 0, "obj": "box", "value": [0, 0], "sclae": 1.0}, "sclae"),
         ({"kind": "spread_placements", "steps": [1, 1]}, "steps"),
         ({"kind": "spread_placements", "weight": True}, "weight"),
-        ({"kind": "clear_places", "min_distance": 0}, "min_distance"),
     ],
 )
 def test_a_malformed_spec_names_the_field(data, field):

@@ -18,3 +18,9 @@ def test_loading_the_models_and_the_planner_leaves_pybullet_unimported():
             "        break\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", f"importing {out.stdout.strip()} imports pybullet"
+
+
+def test_the_diffusion_layer_knows_nothing_of_the_table_world():
+    code = "import sys, gsc.diffusion; print(' '.join(m for m in sys.modules if m.startswith(('gsc.world', 'gsc.planning'))))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""

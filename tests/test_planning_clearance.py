@@ -1,5 +1,10 @@
 """The hand's room at each place, in torch: the same numbers as the ranking's check, and a gradient
-that the clear_places constraint can follow."""
+that the clear_places constraint can follow; the table world's constraint kinds."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,7 +12,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.diffusion.constraints import ClearPlaces, compile_constraints
+from gsc.planning.constraints import ClearPlaces, Constraint, compile_constraints
 from gsc.eval.evaluate import trial_seed
 from gsc.planning.clearance import place_clearance
 from gsc.planning.feasibility import place_room
@@ -74,3 +79,20 @@ def test_a_chain_without_the_hand_geometry_is_refused():
 
     with pytest.raises(TypeError, match="clear_places"):
         ClearPlaces().log_likelihood(PointView())
+
+
+@pytest.mark.parametrize("spec", [ClearPlaces(), ClearPlaces(min_distance=0.02, steps=(2, 4), weight=50.0)], ids=str)
+def test_clear_places_round_trips_through_json(spec):
+    data = json.loads(json.dumps(spec.to_json()))
+    assert Constraint.from_json(data) == spec and ClearPlaces.from_json(data) == spec
+
+
+def test_a_malformed_clear_places_names_the_field():
+    with pytest.raises(ValueError, match="'min_distance'"):
+        Constraint.from_json({"kind": "clear_places", "min_distance": 0})
+
+
+def test_the_one_registry_holds_every_kind_once_the_planning_constraints_are_imported():
+    code = "import gsc.planning.constraints as c; print(' '.join(sorted(c.Constraint.registry)))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["clear_places", "inside_region", "keep_away", "pin", "spread_placements"]

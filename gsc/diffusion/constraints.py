@@ -10,8 +10,9 @@ chain x0 (N, D):
     view.placement(step)     -> (N, 2)      xy where place step `step` puts its object
     view.place_steps()       -> list[int]   the chain's place steps
     view.num_nodes                          number of state nodes
-    view.place_clearance() -> (N, places) x 2  the hand's room at each place step, and how far inside
-                                            its target's edges the object stays (m; table chains only)
+
+Kinds that read more of a world than this (the table world's clear_places) are defined with that
+world's view (gsc.planning.constraints) and join the one registry of kinds when it is imported.
 
 Every log-likelihood is per sample, (N,), smooth (softplus hinges of width `softness`, in the
 view's units), 0 or close to it where the constraint holds and falling linearly with the size of
@@ -48,7 +49,7 @@ class ChainView(Protocol):
 ViewFactory = Callable[[Tensor], ChainView]  # denoised chain x0 (N, D) -> its view
 
 
-def _hinge(z: Tensor, softness: float) -> Tensor:
+def hinge(z: Tensor, softness: float) -> Tensor:
     """A smooth max(z, 0): softness * softplus(z / softness)."""
     return softness * F.softplus(z / softness)
 
@@ -178,41 +179,7 @@ class SpreadPlacements(Constraint):
         d = _length(p[:, i] - p[:, j])  # (N, pairs)
         if self.margin is None:
             return self.weight * d.mean(-1)
-        return -self.weight * _hinge(self.margin - d, self.softness).sum(-1)
-
-
-EDGE_FACTOR = 10.0  # an overhang costs this many times a tight hand: making room by pushing one box out would otherwise pay for every later place
-
-
-@dataclass(frozen=True)
-class ClearPlaces(Constraint):
-    """Every place (or those of `steps`) sets its object down with room for the hand: what comes
-    down (the object, the open fingers, the hand's body) keeps `min_distance` from what stands at
-    its level, and the object stays `edge_margin` inside a rack's edges (making room by pushing it
-    over the edge is no room). Two hinges per place on the view's `place_clearance`
-    (gsc.planning.clearance)."""
-
-    kind: ClassVar[str] = "clear_places"
-    min_distance: float = 0.03
-    edge_margin: float = 0.01
-    steps: tuple[int, ...] | None = None
-    weight: float = 100.0
-    softness: float = 0.005
-
-    def validate(self) -> None:
-        self._require(self.min_distance > 0.0, "min_distance", "must be > 0")
-        self._require(self.edge_margin >= 0.0, "edge_margin", "must be >= 0")
-
-    def log_likelihood(self, view: ChainView) -> Tensor:
-        if not hasattr(view, "place_clearance"):
-            raise TypeError(f"constraint {self.kind!r} needs a chain whose view measures the hand's room (the table world's)")
-        available = view.place_steps()
-        steps = available if self.steps is None else list(self.steps)
-        self._require(set(steps) <= set(available), "steps", f"names {steps}, but the place steps are {available}")
-        chosen = [available.index(k) for k in steps]
-        room, inside = (v[:, chosen] for v in view.place_clearance())  # (N, chosen places) each
-        hinges = _hinge(self.min_distance - room, self.softness) + EDGE_FACTOR * _hinge(self.edge_margin - inside, self.softness)
-        return -self.weight * hinges.sum(-1)
+        return -self.weight * hinge(self.margin - d, self.softness).sum(-1)
 
 
 @dataclass(frozen=True)
@@ -242,7 +209,7 @@ class InsideRegion(_ObjectAtNode):
     def log_likelihood(self, view: ChainView) -> Tensor:
         p = self._position(view, len(self.low))
         low, high = p.new_tensor(self.low), p.new_tensor(self.high)
-        return -self.weight * (_hinge(low - p, self.softness) + _hinge(p - high, self.softness)).sum(-1)
+        return -self.weight * (hinge(low - p, self.softness) + hinge(p - high, self.softness)).sum(-1)
 
 
 @dataclass(frozen=True)
@@ -280,7 +247,7 @@ class KeepAway(_ObjectAtNode):
             low, high = p.new_tensor(self.low), p.new_tensor(self.high)
             u = (p - (low + high) / 2).abs() - (high - low) / 2  # (N, dims): > 0 outside in that dim
             d = _length(u.clamp(min=0.0)) + u.max(-1).values.clamp(max=0.0)  # signed distance to the box
-        return -self.weight * _hinge(self.min_distance - d, self.softness)
+        return -self.weight * hinge(self.min_distance - d, self.softness)
 
 
 @dataclass(frozen=True)

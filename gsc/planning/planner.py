@@ -35,10 +35,10 @@ import numpy as np
 import torch
 
 from gsc.diffusion.chain import compose_chain
-from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import free_guided, guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
+from gsc.planning.constraints import Constraint, compile_constraints
 from gsc.planning.feasibility import all_passed, candidate_checks, rank, walk
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.rollout import rollout

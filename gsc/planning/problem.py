@@ -132,7 +132,8 @@ def _ties(layout: ChainLayout, steps, scene: Scene) -> torch.Tensor:
 
 
 class TableChainView:
-    """The constraint library's view of a denoised chain (gsc.diffusion.constraints.ChainView)."""
+    """The constraint library's view of a denoised chain (gsc.diffusion.constraints.ChainView), with
+    the hand's room at each place that the table world's kinds read (gsc.planning.constraints)."""
 
     def __init__(self, problem: ChainProblem, x0: Tensor):
         self.problem, self.x0 = problem, x0
