@@ -96,9 +96,9 @@ def object_poses(states: np.ndarray, symmetry: np.ndarray) -> tuple[np.ndarray, 
     from the up vector's x and y."""
     n = len(symmetry)
     phys = E.denormalize(states[..., 2 : 2 + n, :])
-    position = phys[..., 0:3]
-    yaw = np.arctan2(phys[..., 4], phys[..., 3]) / symmetry
-    ux, uy = phys[..., 5], phys[..., 6]
+    position = phys[..., E.POSITION]
+    yaw = E.yaws(phys, symmetry)
+    ux, uy = phys[..., E.UP_X], phys[..., E.UP_Y]
     n2 = ux * ux + uy * uy
     shrink = np.where(n2 > 1.0, 1.0 / np.sqrt(np.maximum(n2, 1e-12)), 1.0)
     ux, uy, n2 = ux * shrink, uy * shrink, np.minimum(n2, 1.0)

@@ -84,3 +84,11 @@ def test_skill_order_puts_arguments_first():
     skill = E.encode(scene, E.skill_order(scene, ("blue_box", "rack")))
     assert np.array_equal(np.nan_to_num(canon[perm], nan=7.0), np.nan_to_num(skill, nan=7.0))
     assert sorted(perm.tolist()) == list(range(E.ROWS))
+
+
+def test_the_named_indices_name_the_features():
+    named = {"x": E.X, "y": E.Y, "z": E.Z, "cos_yaw": E.COS_YAW, "sin_yaw": E.SIN_YAW, "up_x": E.UP_X, "up_y": E.UP_Y,
+             "size_x": E.SIZE_X, "size_y": E.SIZE_Y, "size_z": E.SIZE_Z, "held": E.HELD, "gripper": E.GRIPPER}
+    assert all(E.FEATURES[i] == name for name, i in named.items())
+    assert E.FEATURES[E.SIZE] == ("size_x", "size_y", "size_z") and E.FEATURES[E.YAW] == ("cos_yaw", "sin_yaw")
+    assert E.FEATURES[E.UP] == ("up_x", "up_y") and E.FEATURES[E.POSITION] == ("x", "y", "z") and E.FEATURES[E.XY] == ("x", "y")

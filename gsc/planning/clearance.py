@@ -67,7 +67,7 @@ def local_parts(o: SceneObject) -> tuple[Part, ...]:
 
 @functools.cache
 def _parts_of(kind: str, size: tuple) -> tuple[Part, ...]:
-    return tuple(Part(r) for r in P.shapes(SceneObject(kind, kind, size, Pose())))
+    return tuple(Part(r) for r in P.local_shapes(kind, size))
 
 
 @functools.cache
@@ -191,8 +191,8 @@ def _pose_at(physical, placed, rest: _Rest, o: SceneObject, k: int, order) -> tu
         return xy, yaw
     if rest.moved:
         row = physical[:, k, 1 + order.index(o.name)]
-        angle = torch.atan2(row[:, 4], row[:, 3]) / O.symmetry(o.kind)
-        return row[:, :2], angle
+        angle = torch.atan2(row[:, E.SIN_YAW], row[:, E.COS_YAW]) / O.symmetry(o.kind)
+        return row[:, E.XY], angle
     return torch.tensor(o.pose.position[:2], dtype=torch.float32).expand(n, 2), torch.tensor(o.pose.yaw).expand(n)
 
 

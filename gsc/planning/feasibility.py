@@ -51,24 +51,20 @@ from __future__ import annotations
 import numpy as np
 
 from gsc.world import encoding as E
+from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.primitives.pick import box_grasp_fits, hand_levels
 from gsc.world.primitives.place import hand_room
 from gsc.world.panda import MIN_LOW_REACH
-from gsc.world.scene import Scene, SceneObject
+from gsc.world.scene import Scene
 
 _BOX, _HOOK = E.KIND_FEATURE["box"], E.KIND_FEATURE["hook"]
 HAND_CLEARANCE = 0.02  # m, between the hand letting go and anything that reaches up to it
 PICK_CLEARANCE = 0.005  # m, between the hand coming down to a grasp and anything but what it picks
 STROKE_CLEARANCE = 0.005  # m, between a stroke (the hook, the hand, the object it moves) and the others
-# The hook's bars in its own frame, (centre x, centre y, half extent along x, along y), from the
-# predicates' solid parts of a hook at the origin.
-_HOOK_BARS = tuple(
-    (*r.center, *r.half) for r in P.shapes(SceneObject("hook", "hook", O.HOOK_SIZE, Pose()))
-)
+_HOOK_BARS = P.local_shapes("hook", O.HOOK_SIZE)  # the hook's bars in its own frame
 
 
 def _parts(x: np.ndarray, rows: np.ndarray, hooks: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -78,21 +74,20 @@ def _parts(x: np.ndarray, rows: np.ndarray, hooks: np.ndarray) -> tuple[np.ndarr
     for r, hook in zip(rows, hooks):
         row = x[..., r, :]
         if hook:
-            yaw = np.arctan2(row[..., 4], row[..., 3])  # the hook has no rotational symmetry
-            c, s = np.cos(yaw), np.sin(yaw)
-            for bx, by, hx, hy in _HOOK_BARS:
-                centres.append(np.stack([row[..., 0] + c * bx - s * by, row[..., 1] + s * bx + c * by], -1))
+            yaw = E.yaws(row, O.symmetry("hook"))
+            for bar in _HOOK_BARS:
+                centres.append(F.to_world(np.array(bar.center), row[..., E.XY], F.axes(yaw)))
                 yaws.append(yaw)
-                halves.append(np.broadcast_to(np.array([hx, hy]), row.shape[:-1] + (2,)))
-                zs.append(row[..., 2])
+                halves.append(np.broadcast_to(np.array(bar.half), row.shape[:-1] + (2,)))
+                zs.append(row[..., E.Z])
                 heights.append(np.full(row.shape[:-1], O.HOOK_RADIUS))
                 owners.append(r)
         else:
-            centres.append(row[..., 0:2])
-            yaws.append(0.5 * np.arctan2(row[..., 4], row[..., 3]))  # boxes are encoded with their two-fold symmetry
-            halves.append(0.5 * row[..., 7:9])
-            zs.append(row[..., 2])
-            heights.append(0.5 * row[..., 9])
+            centres.append(row[..., E.XY])
+            yaws.append(E.yaws(row, O.symmetry("box")))
+            halves.append(0.5 * row[..., E.SIZE_X : E.SIZE_Y + 1])
+            zs.append(row[..., E.Z])
+            heights.append(0.5 * row[..., E.SIZE_Z])
             owners.append(r)
     return (np.stack(centres, -2), np.stack(yaws, -1), np.stack(halves, -2), np.stack(zs, -1), np.stack(heights, -1),
             np.array(owners))
@@ -107,17 +102,14 @@ def penetration(states: np.ndarray) -> np.ndarray:
     if len(rows) < 2:
         return np.full(states.shape[0], -np.inf)
     centre, yaw, half, z, height, owner = _parts(E.denormalize(np.asarray(states, dtype=float)), rows, kinds[rows, _HOOK] > 0.0)
-    axes = np.stack([np.stack([np.cos(yaw), np.sin(yaw)], -1), np.stack([-np.sin(yaw), np.cos(yaw)], -1)], -2)  # (..., P, 2, 2)
+    axes = F.axes(yaw)  # (..., P, 2, 2)
+    corners = F.corners(centre, half, axes)  # (..., P, 4, 2)
     i, j = np.triu_indices(len(owner), k=1)
     keep = owner[i] != owner[j]
     i, j = i[keep], j[keep]
-    candidates = np.concatenate([axes[..., i, :, :], axes[..., j, :, :]], axis=-2)  # the four axes of each pair
-    d = centre[..., j, :] - centre[..., i, :]
-    reach_i = (np.abs(np.einsum("...ak,...bk->...ab", candidates, axes[..., i, :, :])) * half[..., i, None, :]).sum(-1)
-    reach_j = (np.abs(np.einsum("...ak,...bk->...ab", candidates, axes[..., j, :, :])) * half[..., j, None, :]).sum(-1)
-    gap = np.abs(np.einsum("...ak,...k->...a", candidates, d)) - reach_i - reach_j  # > 0 along a separating axis
+    gap = F.separation(corners[..., i, :, :], axes[..., i, :, :], corners[..., j, :, :], axes[..., j, :, :])  # (N, nodes, pairs)
     stacked = np.abs(z[..., i] - z[..., j]) >= height[..., i] + height[..., j]
-    depth = np.where(stacked, -np.inf, -gap.max(-1))  # (N, nodes, pairs)
+    depth = np.where(stacked, -np.inf, -gap)
     return depth.reshape(depth.shape[0], -1).max(-1)
 
 

@@ -143,8 +143,8 @@ class TableChainView:
         """World xyz (m) of obj at state node `node` (negative: from the end), (N, 3)."""
         row = self.problem.row_of(obj)
         state = self.problem.layout.state(self.x0, node)  # (N, S)
-        v = state[:, row * E.F : row * E.F + 3]
-        return _LOW[:3] + (v + 1.0) / 2.0 * (_HIGH[:3] - _LOW[:3])
+        v = state.reshape(-1, E.ROWS, E.F)[:, row, E.POSITION]
+        return _LOW[E.POSITION] + (v + 1.0) / 2.0 * (_HIGH[E.POSITION] - _LOW[E.POSITION])
 
     def place_steps(self) -> list[int]:
         return [k + 1 for k, s in enumerate(self.problem.skeleton) if s.primitive == "place"]

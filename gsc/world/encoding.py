@@ -41,10 +41,12 @@ FEATURES = (
     "is_end_effector", "is_table", "is_box", "is_hook", "is_rack", "held", "gripper",
 )
 F = len(FEATURES)
+X, Y, Z, COS_YAW, SIN_YAW, UP_X, UP_Y, SIZE_X, SIZE_Y, SIZE_Z = range(10)  # the features' indices by name
+POSITION, XY, YAW, UP, SIZE = slice(X, Z + 1), slice(X, Y + 1), slice(COS_YAW, SIN_YAW + 1), slice(UP_X, UP_Y + 1), slice(SIZE_X, SIZE_Z + 1)
 KIND_FEATURE = {"end_effector": 10, "table": 11, "box": 12, "hook": 13, "rack": 14}
-POSE_FEATURES = (0, 1, 2, 3, 4, 5, 6)  # what a motion can change
-STATIC_FEATURES = tuple(range(7, 15))  # size and kind: fixed for a given object
 HELD, GRIPPER = 15, 16
+POSE_FEATURES = tuple(range(X, UP_Y + 1))  # what a motion can change
+STATIC_FEATURES = tuple(range(SIZE_X, KIND_FEATURE["rack"] + 1))  # size and kind: fixed for a given object
 STATE_DIM = ROWS * F
 
 _LOW = np.array([-0.4, -0.6, -0.1, -1, -1, -1, -1, 0, 0, 0, -1, -1, -1, -1, -1, -1, 0.0])
@@ -75,10 +77,10 @@ def _row(o: SceneObject, held: bool) -> np.ndarray:
     row = np.zeros(F)
     up, yaw = split_tilt_yaw(o.pose.orientation)
     k = O.symmetry(o.kind)
-    row[0:3] = o.pose.position
-    row[3:5] = math.cos(k * yaw), math.sin(k * yaw)
-    row[5:7] = up[:2]
-    row[7:10] = o.size
+    row[POSITION] = o.pose.position
+    row[YAW] = math.cos(k * yaw), math.sin(k * yaw)
+    row[UP] = up[:2]
+    row[SIZE] = o.size
     row[KIND_FEATURE[o.kind]] = 1.0
     row[HELD] = float(held)
     return row
@@ -88,9 +90,9 @@ def _tool_row(scene: Scene) -> np.ndarray:
     row = np.zeros(F)
     m = to_matrix(scene.tool.orientation)
     yaw = heading(scene.tool.orientation)
-    row[0:3] = scene.tool.position
-    row[3:5] = math.cos(2 * yaw), math.sin(2 * yaw)
-    row[5:7] = -m[:2, 2]
+    row[POSITION] = scene.tool.position
+    row[YAW] = math.cos(2 * yaw), math.sin(2 * yaw)
+    row[UP] = -m[:2, 2]
     row[KIND_FEATURE[EE]] = 1.0
     row[HELD] = float(scene.grasp is not None)
     row[GRIPPER] = scene.gripper
@@ -119,6 +121,12 @@ def denormalize(state: np.ndarray) -> np.ndarray:
     return _LOW + (np.asarray(state) + 1.0) / 2.0 * (_HIGH - _LOW)
 
 
+def yaws(rows: np.ndarray, symmetry) -> np.ndarray:
+    """The yaws (...) that rows (..., F) encode, of objects of rotational symmetry `symmetry` (an
+    order, or one per row); physical or normalised alike, angles pass normalisation unchanged."""
+    return np.arctan2(rows[..., SIN_YAW], rows[..., COS_YAW]) / symmetry
+
+
 def occupied(scene: Scene) -> np.ndarray:
     """Which rows hold something (end effector, table, objects)."""
     mask = np.zeros(ROWS, dtype=bool)
@@ -138,8 +146,8 @@ def decode(state: np.ndarray, template: Scene, normalized: bool = True) -> Scene
         row = phys[2 + i]
         objs.append(SceneObject(o.name, o.kind, o.size, _pose(row, O.symmetry(o.kind)), o.color))
     tool_row = phys[0]
-    yaw = 0.5 * math.atan2(tool_row[4], tool_row[3])
-    tool = _tool_pose(tool_row[0:3], _unit_up(tool_row[5:7]), yaw)
+    yaw = 0.5 * math.atan2(tool_row[SIN_YAW], tool_row[COS_YAW])
+    tool = _tool_pose(tool_row[POSITION], _unit_up(tool_row[UP]), yaw)
     grasp = None
     holdable = [i for i, o in enumerate(objs) if o.kind != "rack"]
     if tool_row[HELD] > 0.5 and holdable:
@@ -162,7 +170,7 @@ def scene_of(state: np.ndarray, names: dict[int, str] | None = None) -> Scene:
         if np.isnan(row).all():
             break
         kind = max(O.MOVABLE_KINDS, key=lambda k: row[KIND_FEATURE[k]])
-        size = O.fixed_size(kind) or tuple(float(v) for v in row[7:10])
+        size = O.fixed_size(kind) or tuple(float(v) for v in row[SIZE])
         template.append(SceneObject(names.get(r, f"{kind}_{r}"), kind, size, Pose()))
     return decode(state, Scene(tuple(template)), normalized=False)
 
@@ -176,8 +184,8 @@ def _unit_up(xy) -> np.ndarray:
 
 
 def _pose(row: np.ndarray, k: int) -> Pose:
-    yaw = math.atan2(row[4], row[3]) / k
-    return Pose.make(row[0:3], join_tilt_yaw(_unit_up(row[5:7]), yaw))
+    yaw = math.atan2(row[SIN_YAW], row[COS_YAW]) / k
+    return Pose.make(row[POSITION], join_tilt_yaw(_unit_up(row[UP]), yaw))
 
 
 def _tool_pose(position, up, yaw: float) -> Pose:

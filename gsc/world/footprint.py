@@ -1,4 +1,9 @@
-"""Oriented rectangles in the table plane: object footprints and the geometry of the predicates."""
+"""Oriented rectangles in the table plane: object footprints and the geometry of the predicates.
+
+The one numpy implementation of rectangle geometry: `Rect` is the scalar form; `axes`, `corners`,
+`separation` and `nearest` work on arrays of rectangles at once (the planner's checks measure
+thousands). `gsc.planning.clearance` is the torch twin of `distance`, for gradients.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,24 @@ import numpy as np
 
 
 _SIGNS = np.array([(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)])  # the corners' order, counter-clockwise
+TOUCHING = 1e-12  # m: projections this close count as apart (rectangles that touch do not overlap)
+
+
+def axes(yaw) -> np.ndarray:
+    """The local x and y axes (rows) in world coordinates of rectangles turned by `yaw` (...): (..., 2, 2)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+
+
+def to_world(local, centre, axes) -> np.ndarray:
+    """Points (..., 2) in frames at `centre` (..., 2) with `axes` (..., 2, 2) -> world coordinates."""
+    return centre + local[..., :1] * axes[..., 0, :] + local[..., 1:] * axes[..., 1, :]
+
+
+def corners(centre, half, axes) -> np.ndarray:
+    """The corners (..., 4, 2), counter-clockwise, of rectangles with centres (..., 2), half extents
+    (..., 2) along their own axes and `axes` (..., 2, 2)."""
+    return to_world(_SIGNS * half[..., None, :], centre[..., None, :], axes[..., None, :, :])
 
 
 @dataclass(frozen=True)
@@ -34,9 +57,7 @@ class Rect:
 
     @cached_property
     def _corners(self) -> np.ndarray:
-        ax = self._axes
-        hx, hy = self.half
-        return np.asarray(self.center, dtype=float) + _SIGNS[:, :1] * hx * ax[0] + _SIGNS[:, 1:] * hy * ax[1]
+        return corners(np.asarray(self.center, dtype=float), np.asarray(self.half, dtype=float), self._axes)
 
     def inflate(self, margin: float) -> "Rect":
         return Rect(self.center, (max(self.half[0] + margin, 0.0), max(self.half[1] + margin, 0.0)), self.yaw)
@@ -58,12 +79,26 @@ class Rect:
         return 4.0 * self.half[0] * self.half[1]
 
 
+def _projections(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The corners (..., 4, 2) of pairs of rectangles projected onto the pair's four axes (their
+    `axes` (..., 2, 2) each): (..., axes, corners) for either rectangle."""
+    both = np.concatenate([axes_a, axes_b], axis=-2)  # (..., 4, 2)
+    return np.einsum("...ck,...ak->...ac", ca, both), np.einsum("...ck,...ak->...ac", cb, both)
+
+
 def _separated(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> np.ndarray:
-    """Separating axis test of pairs of rectangles, corners (P, 4, 2) and axes (P, 2, 2) each: (P,)
-    True where one of the four axes separates the pair."""
-    axes = np.concatenate([axes_a, axes_b], axis=1)  # (P, 4, 2)
-    pa, pb = np.einsum("pck,pak->pac", ca, axes), np.einsum("pck,pak->pac", cb, axes)  # (P, axes, corners)
-    return ((pa.max(-1) <= pb.min(-1) + 1e-12) | (pb.max(-1) <= pa.min(-1) + 1e-12)).any(-1)
+    """Separating axis test of pairs of rectangles, corners (..., 4, 2) and axes (..., 2, 2) each:
+    (...) True where one of the four axes separates the pair."""
+    pa, pb = _projections(ca, axes_a, cb, axes_b)
+    return ((pa.max(-1) <= pb.min(-1) + TOUCHING) | (pb.max(-1) <= pa.min(-1) + TOUCHING)).any(-1)
+
+
+def separation(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> np.ndarray:
+    """The widest gap between pairs of rectangles' projections onto any of their four axes (m; corners
+    (..., 4, 2) and axes (..., 2, 2) each): (...), > 0 where they are apart (a lower bound on their
+    distance), else minus how deep they overlap along the axis where they overlap least."""
+    pa, pb = _projections(ca, axes_a, cb, axes_b)
+    return np.maximum(pb.min(-1) - pa.max(-1), pa.min(-1) - pb.max(-1)).max(-1)
 
 
 def overlap(a: Rect, b: Rect) -> bool:

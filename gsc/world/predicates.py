@@ -6,6 +6,7 @@ used in task files (`"on(yellow_box, rack)"`) to them, and `holds` evaluates suc
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 
@@ -13,7 +14,7 @@ import numpy as np
 
 from gsc.world import footprint as F
 from gsc.world import objects as O
-from gsc.world.poses import up_vector
+from gsc.world.poses import Pose, up_vector
 from gsc.world.scene import Scene, SceneObject
 
 UPRIGHT_COS = 0.99  # |body z . world z|
@@ -44,6 +45,12 @@ def shapes(o: SceneObject) -> list[F.Rect]:
         half = (length, O.HOOK_RADIUS) if along_x else (O.HOOK_RADIUS, length)
         out.append(F.Rect((float(centre[0]), float(centre[1])), half, yaw))
     return out
+
+
+@functools.cache
+def local_shapes(kind: str, size: tuple) -> tuple[F.Rect, ...]:
+    """The `shapes` of an object of this kind and size in its own frame."""
+    return tuple(shapes(SceneObject(kind, kind, size, Pose())))
 
 
 def over_table(rect: F.Rect) -> bool:
