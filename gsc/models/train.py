@@ -37,6 +37,7 @@ from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
 
 HELD_OUT = 0.1
+Q_METRICS = ("held_out_accuracy", "held_out_auroc", "held_out_transitions", "held_out_success_fraction")
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,51 @@ def _batch_loss(net, schedule, s, a, s2, moves, gen, cfg_net: ScoreNetConfig):
     return ((v - v_target) ** 2 * w).sum(-1).mean()
 
 
+def fit(model: torch.nn.Module, opt: torch.optim.Optimizer, loss_of, held_out, *, examples: torch.Tensor, batch: int,
+        steps: int, lr, gen: torch.Generator, every: int, desc: str, progress: bool, clip: float | None = None,
+        average: torch.nn.Module | None = None, decay: float = 0.0, snapshot=None) -> dict:
+    """The one training loop: `steps` optimiser steps on `loss_of(indices)` of batches drawn from
+    `examples` with `gen`, at learning rate `lr(step)`, the gradient's norm clipped to `clip` where
+    given, the weights averaged into `average` (EMA, `decay` at most) where given; every `every`
+    steps and at the last the mean training loss since and `held_out()` are logged (the history
+    returned) and `snapshot(step, history)` called."""
+    history = {"step": [], "train": [], "held_out": []}
+    running = []
+    bar = tqdm(range(steps), desc=desc, file=sys.stderr, disable=not progress)
+    for step in bar:
+        idx = examples[torch.randint(len(examples), (batch,), generator=gen)]
+        for group in opt.param_groups:
+            group["lr"] = lr(step)
+        model.train()
+        loss = loss_of(idx)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if clip is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+        opt.step()
+        if average is not None:
+            with torch.no_grad():
+                d = min(decay, (1 + step) / (10 + step))
+                for pe, p in zip(average.parameters(), model.parameters()):
+                    pe.mul_(d).add_(p.detach(), alpha=1 - d)
+        running.append(loss.item())
+        if (step + 1) % every == 0 or step + 1 == steps:
+            held = held_out()
+            history["step"].append(step + 1)
+            history["train"].append(float(np.mean(running)))
+            history["held_out"].append(held)
+            running = []
+            bar.set_postfix(loss=f"{history['train'][-1]:.4f}", held_out=f"{held:.4f}")
+            if snapshot is not None:
+                snapshot(step + 1, history)
+    return history
+
+
+def cosine(lr: float, steps: int):
+    """Learning rate at each step: cosine from `lr` to 0 over `steps`."""
+    return lambda step: lr * 0.5 * (1 + math.cos(math.pi * step / steps))
+
+
 def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True, snapshot=None,
                 net: ScoreNet | None = None) -> tuple[ScoreNet, dict]:
     """Train `net` (default: `starting_net(cfg)`) on `score_examples`; `snapshot(ema, step, history)`
@@ -127,34 +173,14 @@ def train_score(cfg: TrainConfig, data: TransitionDataset, progress: bool = True
     ema = copy.deepcopy(net).eval()
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=0.0)
     schedule = CosineSchedule()
-    history = {"examples": int(ok.sum()), "step": [], "train": [], "held_out": []}
-    running = []
-    bar = tqdm(range(cfg.steps), desc=f"train {cfg.skill} score net", file=sys.stderr, disable=not progress)
-    for step in bar:
-        idx = tr[torch.randint(len(tr), (cfg.batch,), generator=gen)]
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, cfg)
-        net.train()
-        loss = _batch_loss(net, schedule, s_all[idx], a_all[idx], s2_all[idx], moves, gen, net_cfg)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        with torch.no_grad():
-            decay = min(cfg.ema, (1 + step) / (10 + step))
-            for pe, p in zip(ema.parameters(), net.parameters()):
-                pe.mul_(decay).add_(p.detach(), alpha=1 - decay)
-        running.append(loss.item())
-        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps:
-            held = held_out_loss(ema, schedule, s_all[va], a_all[va], s2_all[va], moves, net_cfg, cfg.seed)
-            history["step"].append(step + 1)
-            history["train"].append(float(np.mean(running)))
-            history["held_out"].append(held)
-            running = []
-            bar.set_postfix(loss=f"{history['train'][-1]:.4f}", held_out=f"{held:.4f}")
-            if snapshot is not None:
-                snapshot(ema, step + 1, history)
-    return ema, history
+    history = fit(
+        net, opt, lambda idx: _batch_loss(net, schedule, s_all[idx], a_all[idx], s2_all[idx], moves, gen, net_cfg),
+        lambda: held_out_loss(ema, schedule, s_all[va], a_all[va], s2_all[va], moves, net_cfg, cfg.seed),
+        examples=tr, batch=cfg.batch, steps=cfg.steps, lr=lambda step: lr_at(step, cfg), gen=gen, every=cfg.eval_every,
+        desc=f"train {cfg.skill} score net", progress=progress, clip=1.0, average=ema, decay=cfg.ema,
+        snapshot=None if snapshot is None else lambda step, hist: snapshot(ema, step, hist),
+    )
+    return ema, {"examples": int(ok.sum()), **history}
 
 
 def starting_net(cfg: TrainConfig) -> ScoreNet:
@@ -202,29 +228,18 @@ def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool =
     pos_weight = torch.tensor((1 - pos) / max(pos, 1e-6))  # balance successes and failures
     model = SuccessClassifier(ClassifierConfig(state_dim=s_all.shape[1]))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.q_lr, weight_decay=1e-4)
-    history = {"step": [], "train": [], "held_out": []}
-    running = []
-    bar = tqdm(range(cfg.q_steps), desc=f"train {cfg.skill} Q", file=sys.stderr, disable=not progress)
-    for step in bar:
-        idx = tr[torch.randint(len(tr), (cfg.q_batch,), generator=gen)]
-        model.train()
-        for group in opt.param_groups:
-            group["lr"] = cfg.q_lr * 0.5 * (1 + math.cos(math.pi * step / cfg.q_steps))
-        logits = model.logits(s_all[idx], s2_all[idx])
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y_all[idx], pos_weight=pos_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        running.append(loss.item())
-        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.q_steps:
-            model.eval()
-            with torch.no_grad():
-                held = float(torch.nn.functional.binary_cross_entropy_with_logits(
-                    model.logits(s_all[va], s2_all[va]), y_all[va], pos_weight=pos_weight)) if len(va) else float("nan")
-            history["step"].append(step + 1)
-            history["train"].append(float(np.mean(running)))
-            history["held_out"].append(held)
-            running = []
+
+    def bce(idx: torch.Tensor) -> torch.Tensor:
+        return torch.nn.functional.binary_cross_entropy_with_logits(model.logits(s_all[idx], s2_all[idx]), y_all[idx],
+                                                                    pos_weight=pos_weight)
+
+    @torch.no_grad()
+    def held_out() -> float:
+        model.eval()
+        return float(bce(va)) if len(va) else float("nan")
+
+    history = fit(model, opt, bce, held_out, examples=tr, batch=cfg.q_batch, steps=cfg.q_steps, lr=cosine(cfg.q_lr, cfg.q_steps),
+                  gen=gen, every=cfg.eval_every, desc=f"train {cfg.skill} Q", progress=progress)
     model.eval()
     with torch.no_grad():
         q = model(s_all[va], s2_all[va])
@@ -244,25 +259,17 @@ def train_dynamics(cfg: TrainConfig, data: TransitionDataset, progress: bool = T
     tr, va = torch.as_tensor(np.flatnonzero(train_idx)), torch.as_tensor(np.flatnonzero(held_idx))
     model = DynamicsModel(DynamicsConfig(state_dim=s_all.shape[1]))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.q_lr)
-    history = {"step": [], "train": [], "held_out": []}
-    running = []
-    bar = tqdm(range(cfg.dynamics_steps), desc=f"train {cfg.skill} dynamics", file=sys.stderr, disable=not progress)
-    for step in bar:
-        idx = tr[torch.randint(len(tr), (cfg.q_batch,), generator=gen)]
-        for group in opt.param_groups:
-            group["lr"] = cfg.q_lr * 0.5 * (1 + math.cos(math.pi * step / cfg.dynamics_steps))
-        loss = ((model(s_all[idx], a_all[idx]) - s2_all[idx]) ** 2).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        running.append(loss.item())
-        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.dynamics_steps:
-            with torch.no_grad():
-                held = float(((model(s_all[va], a_all[va]) - s2_all[va]) ** 2).mean())
-            history["step"].append(step + 1)
-            history["train"].append(float(np.mean(running)))
-            history["held_out"].append(held)
-            running = []
+
+    def mse(idx: torch.Tensor) -> torch.Tensor:
+        return ((model(s_all[idx], a_all[idx]) - s2_all[idx]) ** 2).mean()
+
+    @torch.no_grad()
+    def held_out() -> float:
+        return float(mse(va))
+
+    history = fit(model, opt, mse, held_out, examples=tr, batch=cfg.q_batch,
+                  steps=cfg.dynamics_steps, lr=cosine(cfg.q_lr, cfg.dynamics_steps), gen=gen, every=cfg.eval_every,
+                  desc=f"train {cfg.skill} dynamics", progress=progress)
     model.eval()
     return model, history
 
@@ -305,23 +312,9 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     # loaded and checked before anything is written: `out` may be the root it starts from
     started, first = init_record(cfg), starting_net(cfg)
     before = (started.get("init") or {}).get("steps") or 0
-    start = time.perf_counter()
-    q_net, q_hist = train_classifier(cfg, data, progress)
-    q_seconds = time.perf_counter() - start
-    q_metrics = {k: q_hist[k] for k in ("held_out_accuracy", "held_out_auroc", "held_out_transitions", "held_out_success_fraction")}
-    ckpt.save(out / "q", q_net, {
-        **common, "kind": "classifier", "architecture": q_net.cfg.to_json(),
-        "metrics": {**q_metrics, "final_train_loss": q_hist["train"][-1], "final_held_out_loss": q_hist["held_out"][-1],
-                    "training_seconds": q_seconds},
-    })
-
-    dyn_start = time.perf_counter()
-    dyn_net, dyn_hist = train_dynamics(cfg, data, progress)
-    ckpt.save(out / "dynamics", dyn_net, {
-        **common, "kind": "dynamics", "architecture": dyn_net.cfg.to_json(),
-        "metrics": {"final_train_mse": dyn_hist["train"][-1], "final_held_out_mse": dyn_hist["held_out"][-1],
-                    "training_seconds": time.perf_counter() - dyn_start},
-    })
+    q_hist, q_seconds = _train_and_save_q(cfg, data, common, progress)
+    q_metrics = {k: q_hist[k] for k in Q_METRICS}
+    dyn_hist = _train_and_save_dynamics(cfg, data, common, progress)
 
     def save_score(net: ScoreNet, step: int, hist: dict, seconds: float) -> None:
         ckpt.save(out / "score", net, {
@@ -348,23 +341,39 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     return report
 
 
+def _train_and_save_q(cfg: TrainConfig, data: TransitionDataset, common: dict, progress: bool) -> tuple[dict, float]:
+    """Train Q(s, s') and save it in `cfg.directory` with `common` and its metrics: its history and seconds."""
+    start = time.perf_counter()
+    net, hist = train_classifier(cfg, data, progress)
+    seconds = time.perf_counter() - start
+    ckpt.save(cfg.directory / "q", net, {
+        **common, "kind": "classifier", "architecture": net.cfg.to_json(),
+        "metrics": {**{k: hist[k] for k in Q_METRICS}, "final_train_loss": hist["train"][-1],
+                    "final_held_out_loss": hist["held_out"][-1], "training_seconds": seconds},
+    })
+    return hist, seconds
+
+
+def _train_and_save_dynamics(cfg: TrainConfig, data: TransitionDataset, common: dict, progress: bool) -> dict:
+    """Train the dynamics model and save it in `cfg.directory` with `common` and its metrics: its history."""
+    start = time.perf_counter()
+    net, hist = train_dynamics(cfg, data, progress)
+    ckpt.save(cfg.directory / "dynamics", net, {
+        **common, "kind": "dynamics", "architecture": net.cfg.to_json(),
+        "metrics": {"final_train_mse": hist["train"][-1], "final_held_out_mse": hist["held_out"][-1],
+                    "training_seconds": time.perf_counter() - start},
+    })
+    return hist
+
+
 def _train_parts(cfg: TrainConfig, data: TransitionDataset, common: dict, progress: bool) -> dict:
     """Retrain only some of a skill's models (the others, and the card, stay as they are)."""
-    out, report = cfg.directory, {"skill": cfg.skill, "parts": list(cfg.parts)}
+    report = {"skill": cfg.skill, "parts": list(cfg.parts)}
     if "q" in cfg.parts:
-        start = time.perf_counter()
-        net, hist = train_classifier(cfg, data, progress)
-        metrics = {k: hist[k] for k in ("held_out_accuracy", "held_out_auroc", "held_out_transitions", "held_out_success_fraction")}
-        ckpt.save(out / "q", net, {**common, "kind": "classifier", "architecture": net.cfg.to_json(),
-                                   "metrics": {**metrics, "training_seconds": time.perf_counter() - start}})
-        report.update(metrics)
+        hist, _ = _train_and_save_q(cfg, data, common, progress)
+        report.update({k: hist[k] for k in Q_METRICS})
     if "dynamics" in cfg.parts:
-        start = time.perf_counter()
-        net, hist = train_dynamics(cfg, data, progress)
-        ckpt.save(out / "dynamics", net, {**common, "kind": "dynamics", "architecture": net.cfg.to_json(),
-                                          "metrics": {"final_train_mse": hist["train"][-1], "final_held_out_mse": hist["held_out"][-1],
-                                                      "training_seconds": time.perf_counter() - start}})
-        report["dynamics_held_out_mse"] = hist["held_out"][-1]
+        report["dynamics_held_out_mse"] = _train_and_save_dynamics(cfg, data, common, progress)["held_out"][-1]
     if "score" in cfg.parts:
         raise ValueError("the score network is trained together with the rest (leave --parts out)")
     return report
