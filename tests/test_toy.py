@@ -9,8 +9,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.toy.domain import BOTTOM, GOAL, POINT, START, TOP, ToyChainView, action_between, push_transitions, reach_transitions, step
-from gsc.toy.figure import FIXED_GOAL, FIXED_START, LAYOUT, ToyConfig, run_toy
+from gsc.toy.domain import (BOTTOM, GOAL, LAYOUT, POINT, START, TOP, ToyChainView, action_between, push_transitions,
+                            reach_transitions, step)
+from gsc.toy.figure import FIXED_GOAL, FIXED_START, ToyConfig, run_toy
 from gsc.toy.model import TrainConfig
 from gsc.toy.plot import draw_toy_figure
 

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from gsc.diffusion.chain import ChainLayout
+from gsc.diffusion.constraints import InsideRegion
 
 STATE_DIM, ACTION_DIM = 2, 2
 POINT = "point"  # the one object of the toy
@@ -62,6 +63,9 @@ START = Square((-1.0, 0.0), 0.2)
 TOP = Disk((0.0, 0.7), 0.25)
 BOTTOM = Disk((0.0, -0.7), 0.25)
 GOAL = Square((1.0, 0.0), 0.2)
+LAYOUT = ChainLayout(STATE_DIM, ACTION_DIM, 2)  # [s0, a1, s1, a2, s2]
+# the left half of the goal square, where panel (d) of the toy figure guides the chain's last state
+GOAL_LEFT_HALF = InsideRegion(node=-1, obj=POINT, low=GOAL.corners()[0], high=(GOAL.center[0], GOAL.corners()[1][1]))
 
 
 def action_between(s: Tensor, s_next: Tensor) -> Tensor:

@@ -22,18 +22,17 @@ import torch
 from torch import Tensor
 
 from gsc.diffusion.chain import ChainEps, ChainLayout, Link, compose_chain
-from gsc.diffusion.constraints import InsideRegion, compile_constraints
+from gsc.diffusion.constraints import compile_constraints
 from gsc.diffusion.guidance import guided
 from gsc.diffusion.known import Known
 from gsc.diffusion.samplers import SAMPLERS, Langevin
 from gsc.diffusion.schedule import CosineSchedule, EpsFn
-from gsc.toy.domain import ACTION_DIM, BOTTOM, GOAL, POINT, SKILLS, START, STATE_DIM, TOP, ToyChainView, dynamics_error
+from gsc.toy.domain import (ACTION_DIM, BOTTOM, GOAL, GOAL_LEFT_HALF, LAYOUT, SKILLS, START, STATE_DIM, TOP, ToyChainView,
+                            dynamics_error)
 from gsc.toy.model import LinkEpsNet, LinkNetConfig, TrainConfig, train_link_model
 
 FIXED_START = (-1.05, 0.05)
 FIXED_GOAL = (1.05, -0.05)
-LAYOUT = ChainLayout(STATE_DIM, ACTION_DIM, 2)  # [s0, a1, s1, a2, s2]
-GOAL_LEFT_HALF = InsideRegion(node=-1, obj=POINT, low=GOAL.corners()[0], high=(GOAL.center[0], GOAL.corners()[1][1]))
 
 
 @dataclass(frozen=True)

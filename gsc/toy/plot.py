@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -11,8 +12,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from torch import Tensor  # noqa: E402
 
-from gsc.toy.domain import BOTTOM, GOAL, START, TOP, Disk, Square  # noqa: E402
-from gsc.toy.figure import GOAL_LEFT_HALF, LAYOUT, ToyResult  # noqa: E402
+from gsc.toy.domain import BOTTOM, GOAL, GOAL_LEFT_HALF, LAYOUT, START, TOP, Disk, Square  # noqa: E402
+
+if TYPE_CHECKING:
+    from gsc.toy.figure import ToyResult
 
 REGION_COLOURS = [(START, "tab:red"), (TOP, "tab:blue"), (BOTTOM, "tab:blue"), (GOAL, "tab:green")]
 NODE_COLOURS = ["tab:red", "tab:blue", "tab:green"]
