@@ -3,7 +3,7 @@
 `feasibility.place_room` ranks finished candidates by whether the hand letting go keeps clear of
 the neighbours; this is the same geometry in torch, so that the clear_places constraint
 (`gsc.planning.constraints.ClearPlaces`) can move the places towards room for the hand, by
-guidance or by refining the drawn actions (`gsc.planning.planner.refine_actions`), instead of
+guidance or by refining the drawn actions (`gsc.planning.repairs.refine_actions`), instead of
 hoping that one of the candidates has it. It also says how far inside a rack's edges each placed
 object stays: room made by pushing a box over the edge is no room.
 
