@@ -1,6 +1,7 @@
 """The constraint kinds the table world plans with: the library's (gsc.diffusion.constraints) and
 its own, which read the hand's geometry through `TableChainView`. Importing this module puts the
-table world's kinds in the one registry of kinds, so `Constraint.from_json` finds every kind.
+table world's kinds in the one registry of kinds beside the library's, so `Constraint.from_json`
+(and `compile_constraints`) imported from here find every kind.
 
 Beyond the library's chain view, a table chain's view measures
 
@@ -15,16 +16,7 @@ from typing import ClassVar
 
 from torch import Tensor
 
-from gsc.diffusion.constraints import (
-    ChainView,
-    Constraint,
-    InsideRegion,
-    KeepAway,
-    Pin,
-    SpreadPlacements,
-    compile_constraints,
-    hinge,
-)
+from gsc.diffusion.constraints import ChainView, Constraint, compile_constraints, hinge
 from gsc.planning.problem import TableChainView
 
 EDGE_FACTOR = 10.0  # an overhang costs this many times a tight hand: making room by pushing one box out would otherwise pay for every later place
@@ -61,4 +53,4 @@ class ClearPlaces(Constraint):
         return -self.weight * hinges.sum(-1)
 
 
-__all__ = ["ChainView", "ClearPlaces", "Constraint", "InsideRegion", "KeepAway", "Pin", "SpreadPlacements", "compile_constraints"]
+__all__ = ["ClearPlaces", "Constraint", "compile_constraints"]  # the planner and the studio read the registry through these
