@@ -6,7 +6,7 @@ Every edit goes through the studio's `edit_params` to `dataclasses.replace` on t
 so the planner's own checks refuse a bad value; a preset sets every field, and an edit that leaves
 both presets shows "custom" (`PlanParams.preset_name`).
 
-Constraints come from the library (`gsc.diffusion.constraints`): pick a kind, Add, then edit its
+Constraints come from the library (`gsc.planning.constraints`): pick a kind, Add, then edit its
 fields (objects from dropdowns, numbers and lists as text); every edit is checked at once and the
 library's message shown under it. Regions (inside_region, keep_away boxes and distances, pin
 targets) are drawn in the scene under `/constraints`.
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gsc.diffusion.constraints import Constraint
+from gsc.planning.constraints import Constraint
 from gsc.planning.planner import PRESET_NOTES, PRESETS, SAMPLERS, PlanParams
 
 from studio import geometry as G

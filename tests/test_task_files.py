@@ -46,7 +46,7 @@ GOOD = json.loads(dumps(TASKS["hook_reach/1"]))
     ({"skeleton": ["pick(hook)", "pull yellow"]}, r"\.skeleton\[1\]: .*is not a step"),
     ({"skeleton": ["pick(yellow_box)"]}, r"\.skeleton\[0\]: .*out of the workspace"),
     ({"initial": ["inworkspace(yellow_box)", "beyondworkspace(yellow_box)"]}, r"\.initial: no scene met the initial predicates"),
-    ({"colour": "red"}, r"unknown field\(s\) 'colour'"),
+    ({"colour": "red"}, r": unknown field\(s\) 'colour'"),
     ({"name": "Hook Reach!"}, r"\.name: 'Hook Reach!' is not a task name"),
 ])
 def test_a_malformed_task_file_is_refused_naming_the_field(tmp_path, change, where):

@@ -132,7 +132,8 @@ def _ties(layout: ChainLayout, steps, scene: Scene) -> torch.Tensor:
 
 
 class TableChainView:
-    """The constraint library's view of a denoised chain (gsc.diffusion.constraints.ChainView)."""
+    """The constraint library's view of a denoised chain (gsc.diffusion.constraints.ChainView), with
+    the hand's room at each place that the table world's kinds read (gsc.planning.constraints)."""
 
     def __init__(self, problem: ChainProblem, x0: Tensor):
         self.problem, self.x0 = problem, x0
@@ -142,8 +143,8 @@ class TableChainView:
         """World xyz (m) of obj at state node `node` (negative: from the end), (N, 3)."""
         row = self.problem.row_of(obj)
         state = self.problem.layout.state(self.x0, node)  # (N, S)
-        v = state[:, row * E.F : row * E.F + 3]
-        return _LOW[:3] + (v + 1.0) / 2.0 * (_HIGH[:3] - _LOW[:3])
+        v = state.reshape(-1, E.ROWS, E.F)[:, row, E.POSITION]
+        return _LOW[E.POSITION] + (v + 1.0) / 2.0 * (_HIGH[E.POSITION] - _LOW[E.POSITION])
 
     def place_steps(self) -> list[int]:
         return [k + 1 for k, s in enumerate(self.problem.skeleton) if s.primitive == "place"]
