@@ -308,6 +308,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     if set(cfg.parts) != {"q", "dynamics", "score"}:
         if cfg.init is not None:
             raise ValueError(f"init fine-tunes the score network, which parts {list(cfg.parts)} leave out")
+        if "score" in cfg.parts:  # refused before anything is trained or written
+            raise ValueError("the score network is trained together with the rest (leave --parts out)")
         return _train_parts(cfg, data, common, progress)
     # loaded and checked before anything is written: `out` may be the root it starts from
     started, first = init_record(cfg), starting_net(cfg)
@@ -374,8 +376,6 @@ def _train_parts(cfg: TrainConfig, data: TransitionDataset, common: dict, progre
         report.update({k: hist[k] for k in Q_METRICS})
     if "dynamics" in cfg.parts:
         report["dynamics_held_out_mse"] = _train_and_save_dynamics(cfg, data, common, progress)["held_out"][-1]
-    if "score" in cfg.parts:
-        raise ValueError("the score network is trained together with the rest (leave --parts out)")
     return report
 
 
