@@ -242,6 +242,15 @@ def _bench_sampler(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_plan(args: argparse.Namespace) -> int:
+    from gsc.eval.bench_plan import BenchPlanConfig, run_bench_plan
+
+    config = BenchPlanConfig(tasks=_names(args.tasks) or BenchPlanConfig().tasks, plans=args.plans, threads=args.threads,
+                             preset=args.preset, models=args.models, precision=args.precision)
+    _write_json(args.json, run_bench_plan(config))
+    return 0
+
+
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a planner on a task in the simulator")
     p.add_argument("--task", default=None, help="one of the ten tasks or heldout/NAME")
@@ -292,6 +301,15 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--models", default=None)
     b.set_defaults(func=_bench_sampler)
+    bp = bench.add_parser("plan", help="every task's whole plan, timed by part (median of several), in one process")
+    bp.add_argument("--json", default=None)
+    bp.add_argument("--tasks", default=None, help="comma-separated (default: the ten)")
+    bp.add_argument("--plans", type=int, default=5, help="plans per task (the dev split's first scenes)")
+    bp.add_argument("--threads", type=int, default=2)
+    bp.add_argument("--preset", default="full", choices=PRESETS)
+    bp.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
+    bp.add_argument("--models", default=None)
+    bp.set_defaults(func=_bench_plan)
 
 
 # --- gsc toy ------------------------------------------------------------------------------------

@@ -47,10 +47,23 @@ def test_counting_model_adds_the_backward_only_when_differentiated():
 def test_the_bench_names_the_cpu_it_ran_on():
     from pathlib import Path
 
-    from gsc.eval.bench_sampler import cpu_model
+    from gsc.eval.machine import cpu_model
 
     name = cpu_model()
     assert name and "\n" not in name
     info = Path("/proc/cpuinfo")
     if info.exists() and "model name" in info.read_text():
         assert f": {name}" in info.read_text()
+
+
+def test_the_plan_bench_times_every_part_of_each_tasks_plans(tiny_models):
+    from gsc.eval.bench_plan import PARTS, BenchPlanConfig, run_bench_plan
+
+    report = run_bench_plan(BenchPlanConfig(tasks=("hook_reach/1",), plans=2, threads=1, preset="full", models=str(tiny_models)),
+                            progress=False)
+    row = report["tasks"]["hook_reach/1"]
+    assert row["median_s"] > 0 and row["max_s"] >= row["median_s"] and len(row["rounds"]) == 2
+    assert set(row["parts_median_s"]) == set(PARTS) and row["parts_median_s"]["sampling_s"] > 0
+    assert row["parts_median_s"]["refine_s"] > 0 and row["parts_median_s"]["checks_s"] > 0  # the full preset refines and checks
+    assert sum(row["parts_median_s"].values()) <= row["max_s"] * 1.01
+    assert report["config"]["preset"] == "full" and report["config"]["cpu"] and report["slowest_task"] == "hook_reach/1"

@@ -18,14 +18,12 @@ On one 8-link skeleton (constrained_packing/3: pick/place x 4) with 32 candidate
 
 from __future__ import annotations
 
-import platform
-import re
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 
+from gsc.eval.machine import cpu_model
 from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
 from gsc.models.library import PRECISIONS, SkillLibrary, native_bf16
 from gsc.planning.planner import PlanParams, plan
@@ -99,16 +97,6 @@ def machine_matmul_flops(cfg: ScoreNetConfig, rows: int, dtype: torch.dtype, sec
             x @ w
         n += 1
     return n * flops / (time.perf_counter() - start)
-
-
-def cpu_model() -> str:
-    """The CPU's name as /proc/cpuinfo gives it (else what `platform` knows): the figures above
-    depend on it, bf16's most of all."""
-    try:
-        found = re.search(r"^model name\s*:\s*(.+)$", Path("/proc/cpuinfo").read_text(), re.MULTILINE)
-    except OSError:
-        found = None
-    return found.group(1).strip() if found else platform.processor() or platform.machine()
 
 
 def time_official_structure(cfg: BenchConfig, links: int) -> float:

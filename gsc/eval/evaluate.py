@@ -25,7 +25,6 @@ import hashlib
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -35,6 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gsc.eval.machine import cpu_model, git_commit
 from gsc.execution.sim import SimExecutor
 from gsc.models.library import DEFAULT_ROOT, SkillLibrary, resolve_precision
 from gsc.planning.planner import PlanParams
@@ -336,7 +336,7 @@ def recorded_config(config: EvalConfig) -> dict:
 
 def run_meta(config: EvalConfig) -> dict:
     """Where and on what a run ran: the commit, the models' hashes, the CPU, versions, when."""
-    return {"commit": _commit(), "models": models_hashes(config.models), "cpu": _cpu(), "cores": os.cpu_count(),
+    return {"commit": git_commit(), "models": models_hashes(config.models), "cpu": cpu_model(), "cores": os.cpu_count(),
             "python": platform.python_version(), "torch": torch.__version__,
             "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
 
@@ -345,28 +345,6 @@ def models_hashes(root: str | None) -> dict[str, str]:
     """sha256 (first 16 hex digits) of each checkpoint file under the models root, by skill/part."""
     root = Path(root) if root else DEFAULT_ROOT
     return {f"{p.parent.name}/{p.stem}": hashlib.sha256(p.read_bytes()).hexdigest()[:16] for p in sorted(root.glob("*/*.safetensors"))}
-
-
-def _commit() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if head.returncode != 0:
-        return None
-    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def partial(out: Path) -> Path:

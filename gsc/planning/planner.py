@@ -28,6 +28,7 @@ at every sampler step.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 
@@ -291,7 +292,7 @@ def plan(
     for _ in range(params.rounds):
         frames.append([])
         x0 = _draw(problem, params, generator, library, record, timings)
-        batches.append(_assess(problem, x0, library, params.rollout_check, checked))
+        batches.append(_assess(problem, x0, library, params.rollout_check, checked, timings))
         if all_passed(batches[-1]["checks"]).any():
             break
     timings["rounds"] = len(batches)
@@ -307,42 +308,54 @@ def plan(
     )
 
 
+@contextlib.contextmanager
+def _timed(timings: dict, key: str):
+    """Add the time the block takes to `timings[key]` (seconds)."""
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[key] = timings.get(key, 0.0) + time.perf_counter() - start
+
+
 def _draw(problem: ChainProblem, params: PlanParams, generator: torch.Generator, library: SkillLibrary, record,
           timings: dict) -> torch.Tensor:
     """One batch of `params.candidates` chains: sampled, then (as asked) their hook grasps put on the
-    handle, their places set from the states and refined; the time sampling and refining took is
-    added to `timings`."""
-    t0 = time.perf_counter()
-    x0 = sample_chain(problem, params, generator, library, record)
-    timings["sampling_s"] += time.perf_counter() - t0
-    if params.grasps_on_handle:
-        x0 = grasps_on_handle(problem, x0)
-    if params.places_from_states:
-        x0 = places_from_states(problem, x0)
+    handle, their places set from the states and refined; the time each part took is added to `timings`."""
+    with _timed(timings, "sampling_s"):
+        x0 = sample_chain(problem, params, generator, library, record)
+    with _timed(timings, "repairs_s"):
+        if params.grasps_on_handle:
+            x0 = grasps_on_handle(problem, x0)
+        if params.places_from_states:
+            x0 = places_from_states(problem, x0)
     if params.refine and params.constraints:
-        t0 = time.perf_counter()
-        seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
-        log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
-        x0 = refine_actions(problem, x0, log_h, params.refine, seen)
-        timings["refine_s"] = timings.get("refine_s", 0.0) + time.perf_counter() - t0
+        with _timed(timings, "refine_s"):
+            seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
+            log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
+            x0 = refine_actions(problem, x0, log_h, params.refine, seen)
     return x0
 
 
-def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool, checked: bool) -> dict:
+def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool, checked: bool,
+            timings: dict) -> dict:
     """What ranking reads of a batch of chains (N, D): their actions, states and Q scores, the rollout's
-    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`; else none)."""
+    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`; else none); the
+    time each part took is added to `timings`."""
     N, K = x0.shape[0], problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
     actions = action_tensor.numpy()
     r_states = r_scores = None
-    if rollout_check:
-        r_states, r_scores = rollout(problem, library, action_tensor)
-        r_states, r_scores = r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), r_scores.numpy()
-    # where a pull or push leaves things is the dynamics model's to say when it is asked: after the
-    # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
-    return {"actions": actions, "states": states, "scores": score_candidates(problem, x0, library), "rollout_scores": r_scores,
-            "checks": candidate_checks(problem.skeleton, problem.scene, actions, states, r_states) if checked else {}}
+    if rollout_check:  # where a pull or push leaves things is the dynamics model's to say (docs/history.md)
+        with _timed(timings, "rollout_s"):
+            r_states, r_scores = rollout(problem, library, action_tensor)
+            r_states, r_scores = r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), r_scores.numpy()
+    with _timed(timings, "q_s"):
+        scores = score_candidates(problem, x0, library)
+    with _timed(timings, "checks_s"):
+        checks = candidate_checks(problem.skeleton, problem.scene, actions, states, r_states) if checked else {}
+    return {"actions": actions, "states": states, "scores": scores, "rollout_scores": r_scores, "checks": checks}
 
 
 @torch.no_grad()
