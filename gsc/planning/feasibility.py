@@ -3,48 +3,39 @@ grasps the open fingers cannot straddle, picks and places whose hand comes down 
 pulls or pushes that sweep one or ask the arm to reach down too close to its base, strokes whose
 effect the rollout of the actions does not show, and places that leave an object out of reach of
 the pick that needs it again. `candidate_checks` runs them all; `rank` orders candidates by them.
+What each check was measured to catch is in docs/history.md.
 
 The success classifiers were trained on states the simulator produced, where two objects never
 overlap, so they say nothing useful about a predicted state in which a placed box sits inside
-another one, or a hook is set down across a box. Candidate ranking therefore puts such chains
-last. The solid parts are the boxes' footprints and the hook's two bars (`gsc.world.objects`),
-as oriented rectangles (separating-axis test); two parts count only when their vertical extents
-overlap too (a box on the rack top does not collide with one on the table beneath it, nor a held
-hook with what it passes over).
+another one, or a hook is set down across a box: ranking puts such chains last. The solid parts
+are the boxes' footprints and the hook's two bars (`gsc.world.objects`), as oriented rectangles
+(separating-axis test); two parts count only when their vertical extents overlap too (a box on the
+rack top does not collide with one on the table beneath it, nor a held hook with what it passes
+over).
 
-The grasp check reads only a chain's actions and the boxes' sizes: a pick turned so that the box
-is wider across the fingers than they open, less a centimetre (`gsc.world.primitives.pick`), is
-one a chain can be drawn to by what comes after it, and it spoils that: in the pick data such
-grasps mostly fail, and when one holds the box is tipped and wedged in the hand, and the place
-that follows cannot let go of it.
+The grasp check reads only a chain's actions and the boxes' sizes: a pick turned so that the box is
+wider across the fingers than they open, less a centimetre (`gsc.world.primitives.pick`), mostly
+fails, and when it holds the box is tipped and wedged in the hand, so the place after it cannot let
+go.
 
 The hand check follows each candidate's actions through the chain: a pick fixes where the object
 sits in the hand (objects do not slip), a place where it goes, and so where the hand comes down to
 let go; a pull or push moves things where the given states put them (the planner gives the
 rollout's). A place is clear when the hand's body and its open fingers
 (`gsc.world.primitives.pick.hand_levels`) and the object it sets down, seen from above, keep
-`HAND_CLEARANCE` from every object that reaches higher than their lowest points. In the planner's
-own constrained_packing/1 plans (40 trials, 81 places executed), places whose hand came within 1
-cm of such an object hit a neighbour on the way down 29 times in 32, those 1-3 cm away 5 in 13,
-those further 1 in 36. A chain is credited with the fraction of its places that are clear: in
-packing four boxes few chains have them all.
+`HAND_CLEARANCE` from every object that reaches higher than their lowest points: a hand that comes
+down closer mostly hits the neighbour. A chain is credited with the fraction of its places that are
+clear, since in packing four boxes few chains have them all. The pick check is the hand check at
+each grasp, against everything but the object picked (and what rests on it), with `PICK_CLEARANCE`.
 
-The pick check is the hand check at each grasp, against everything but the object picked (and
-what rests on it), with `PICK_CLEARANCE`: in 6 rearrangement_push/2 trials whose first pick hit a
-box, the chosen grasp's hand overlapped it (0 room).
+The stroke check follows the same walk to each pull and push and sweeps the hook, the hand holding
+it and the stroked object along the stroke, a push's rack counting by its legs
+(`gsc.world.primitives.hook.HookStroke.clearance`): strokes that disturb a neighbour or come down on
+it are those whose sweep passes within a few millimetres of it.
 
-The stroke check follows the same walk to each pull and push and sweeps the hook, the hand
-holding it and the stroked object along the stroke, a push's rack counting by its legs
-(`gsc.world.primitives.hook.HookStroke.clearance`). In 100 hook_reach/2 plans the chosen pull's
-sweep came within 0.2 cm of the blue box or the rack in every one of the 47 whose pull disturbed
-them or came down on them, and 0.9 cm or more from everything in 18 of the 21 that succeeded; in
-60 rearrangement_push/1 plans all 12 pushes that moved the rack came within 0.2 cm of a leg.
-
-The effects check reads the states after the strokes, which claim where they leave their object
-(a pull: in the workspace; a push: under the rack), from the rollout of the actions through the
-dynamics models, which follow the actions far more closely than the chain's own states. In 40
-rearrangement_push/1 plans, 9 of the 19 whose rollout had the box under the rack succeeded, 1 of
-the 21 whose rollout did not; 39 of the 40 had a candidate of 16 that did.
+The effects check reads the states after the strokes, which claim where they leave their object (a
+pull: in the workspace; a push: under the rack), from the rollout of the actions through the
+dynamics models, which follow the actions far more closely than the chain's own states.
 """
 from __future__ import annotations
 
@@ -257,9 +248,8 @@ def clear_strokes(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarra
 def strokes_in_reach(skeleton, scene: Scene, actions: np.ndarray, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's pulls and pushes whose tool, where the hook is set down and
     where the stroke ends, stays `MIN_LOW_REACH` from the base's axis, where the arm can take it
-    down to the table (1 for a chain without strokes); arguments as for `place_room`. In
-    rearrangement_push/1 a box placed at 0.47 m asked for a push from 0.18 m: the tool stayed about 8
-    cm off its line down and the hook's head came down on the box."""
+    down to the table (1 for a chain without strokes); arguments as for `place_room`. Closer in, the
+    tool leaves its line down and the hook's head comes down beside where it was meant to."""
     def in_reach(prim, physical, step, before, after, held) -> bool:
         tools = prim.tool_poses(before, step.args[0], physical, held)
         return min(np.hypot(*t.position[:2]) for t in tools) >= MIN_LOW_REACH
@@ -274,9 +264,8 @@ WALKED_CHECKS = {"clear_picks": clear_picks, "clear_places": clear_places, "clea
 
 def nodes_before_stroke(skeleton) -> int:
     """How many leading nodes of the chain come before its first pull or push (all K + 1 without
-    one). The chain's states after a stroke are too far from what the actions do (12 cm after
-    hook_reach/2's pull) to be checked for interpenetration; where the rollout is there, it is
-    checked instead (hook_reach/2 0.43 -> 0.52 over 100 trials)."""
+    one). The chain's states after a stroke are too far from what the actions do to be checked for
+    interpenetration; where the rollout is there, it is checked instead."""
     return next((k for k, step in enumerate(skeleton) if step.primitive in STROKES), len(skeleton)) + 1
 
 
@@ -320,9 +309,8 @@ def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
     """(N,) the fraction of the chain's strokes whose effect on their object holds at the state after
     them (canonical, (N, K + 1, rows, F): the rollout of the actions, where this check has its
     use): a pull leaves it in the workspace, a push under the rack (their symbolic effects; 1 for
-    a chain without strokes). Places are left out: checking that the rollout has a box on the rack
-    lowered constrained_packing/2 from 0.54 to 0.46 (100 trials), the place dynamics being too
-    coarse at the rack's edge."""
+    a chain without strokes). Places are left out: the place dynamics are too coarse at the rack's
+    edge to say whether a box stays on it."""
     claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in STROKES]
     if not claims:
         return np.ones(states.shape[0])
