@@ -230,6 +230,9 @@ def test_an_evaluation_skips_the_trials_on_disk_and_redoes_a_cut_off_one(tmp_pat
     assert evaluate(config, progress=False)["trials"] == report["trials"] and ran == []  # a finished file is taken as it is
     assert len(evaluate(replace(config, trials=4), progress=False)["trials"]) == 4
     assert ran == [3]  # more trials asked for: only the new one runs
+    before = Path(config.out).read_text()
+    assert len(evaluate(replace(config, trials=2), progress=False)["trials"]) == 4 and ran == [3]
+    assert Path(config.out).read_text() == before  # fewer trials asked for: the file is left whole
 
 
 def test_a_killed_evaluation_resumes_without_redoing_or_losing_a_trial(tmp_path):

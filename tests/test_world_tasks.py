@@ -46,12 +46,13 @@ def test_world_demo_command(capsys):
     assert "step 4: pick(yellow_box)" in out and "goal holds" in out
 
 
-def test_world_check_of_one_task(tmp_path):
+def test_world_check_of_one_task(tmp_path, capsys):
     out = tmp_path / "check.json"
     assert main(["world", "check", "--tasks", "hook_reach/1", "--seeds", "2", "--oracle-seeds", "1", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["primitives"] == {} and list(report["tasks"]) == ["hook_reach/1"]
     assert report["tasks"]["hook_reach/1"] == {"valid_scenes": 1.0, "oracle_success": 1.0}  # the oracle solves its scene
     assert report["config"]["tasks"] == ["hook_reach/1"] and report["primitives_per_second"] > 0
-    with pytest.raises(TaskError, match="unknown task"):
-        main(["world", "check", "--tasks", "hook_reach/9"])
+    capsys.readouterr()
+    assert main(["world", "check", "--tasks", "hook_reach/9"]) == 2  # a user error: one line, exit 2
+    assert capsys.readouterr().err.startswith("error: unknown task 'hook_reach/9'")

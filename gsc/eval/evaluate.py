@@ -15,7 +15,8 @@ Planners:
 
 With `out`, every finished trial is appended to `OUT.partial.jsonl` as it ends; run again with the
 same settings, the trials already there are skipped (a line cut off by a kill is redone) and a
-finished result file is taken as it is, so an interrupted campaign loses nothing.
+finished result file is taken as it is (more trials extend it, fewer leave it whole), so an
+interrupted campaign loses nothing.
 """
 
 from __future__ import annotations
@@ -303,14 +304,18 @@ def evaluate(config: EvalConfig, progress: bool = True, runner=None) -> dict:
             if log is not None:
                 log.close()
     bar.close()
-    ordered = [records[i] for i in range(config.trials)]
+    n = config.trials  # trials already on disk beyond those asked for are kept, never dropped
+    while n in records:
+        n += 1
+    ordered = [records[i] for i in range(n)]
     report = {"config": settings, "meta": meta, "summary": summarise(ordered, config), "trials": ordered}
-    if out:
+    if out and (todo or partial(out).exists() or not out.exists()):
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
         tmp.write_text(json.dumps(report, indent=1) + "\n")
         tmp.replace(out)
-        partial(out).unlink(missing_ok=True)
+        if len(records) == n:
+            partial(out).unlink(missing_ok=True)
     return report
 
 
