@@ -1,4 +1,5 @@
-"""The Task tab: the task and its scene seed, drag handles, and the skeleton editor.
+"""The Task tab: the task (shipped, held out, or loaded from a file) and its scene seed, drag handles,
+and the skeleton editor.
 
 Each step is a folder with its primitive, one dropdown per argument (the objects of the kinds it
 takes) and Up / Down / Remove; the validator's message is shown live above the steps, and the
@@ -10,10 +11,10 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from gsc.world.primitives import PRIMITIVES
-from gsc.world.tasks import TASKS
 
 from studio import state as S
 from studio.params_panel import number
+from studio.widgets import new_folder, set_options
 
 if TYPE_CHECKING:
     from studio.app import Studio
@@ -26,7 +27,7 @@ class TaskPanel:
         self.studio = studio
         gui = studio.server.gui
         st = studio.state
-        self.task = gui.add_dropdown("Task", tuple(TASKS), initial_value=st.task or tuple(TASKS)[0])
+        self.task = gui.add_dropdown("Task", tuple(st.known), initial_value=st.task or tuple(st.known)[0])
         self.seed = gui.add_number("Scene seed", st.seed, min=0, max=2**31 - 1, step=1)
         self.resample = gui.add_button("Resample scene")
         self.drag = gui.add_checkbox("Drag objects", True, hint="Translate in the table plane, turn about z; checked on release")
@@ -53,12 +54,13 @@ class TaskPanel:
 
     def refresh(self) -> None:
         st = self.studio.state
+        set_options(self.task, tuple(st.known))
         if st.task and self.task.value != st.task:
             self.task.value = st.task
         if number(self.seed, int) != st.seed:
             self.seed.value = st.seed
         origin = f"**{st.task}**" if st.task else "a custom problem"
-        self.description.content = (TASKS[st.task].description if st.task else "") + (
+        self.description.content = (st.source.description if st.source else "") + (
             f"\n\n*Skeleton edited (from {origin}).*" if st.custom else ""
         )
         ok, message, bad = S.skeleton_status(st)
@@ -70,11 +72,8 @@ class TaskPanel:
 
     def _rebuild_steps(self, bad: int | None) -> None:
         studio, gui = self.studio, self.studio.server.gui
-        if self._steps_folder is not None:
-            self._steps_folder.remove()
+        self._steps_folder = new_folder(gui, self._steps_parent, self._steps_folder)
         self.step_handles = []
-        with self._steps_parent:
-            self._steps_folder = gui.add_folder(None)
         with self._steps_folder:
             for i, step in enumerate(studio.state.skeleton):
                 mark = " ✗" if bad == i else ""

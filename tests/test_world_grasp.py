@@ -14,7 +14,7 @@ from gsc.world.motion import GRASP_EPSILON, Gripper, MotionScript
 from gsc.world.poses import Pose
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.primitives.pick import grasp_command, width_across_fingers
-from gsc.world.robot import MAX_WIDTH
+from gsc.world.panda import MAX_WIDTH
 from gsc.world.scene import Scene, make_object, resting_pose
 
 PICK = PRIMITIVES["pick"]

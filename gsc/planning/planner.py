@@ -10,7 +10,7 @@ Three steps then work on the drawn actions: `grasps_on_handle` (on by default) m
 onto the handle's axis, `places_from_states` (on by default) sets the action of each place whose
 object a later step uses from where the chain's next state has it (those links were drawn against
 that state), and `refine` (off by default) moves the places' actions up the constraints
-(clear_places: room for the hand), the placed objects' states following.
+(clear_places: room for the hand), the placed objects' states following (gsc.planning.repairs).
 
 Candidates are ranked first by how many physical checks they pass (gsc.planning.feasibility:
 predicted states with no two solid parts inside each other, up to the first stroke when the
@@ -28,6 +28,7 @@ at every sampler step.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 
@@ -35,15 +36,15 @@ import numpy as np
 import torch
 
 from gsc.diffusion.chain import compose_chain
-from gsc.diffusion.constraints import Constraint, compile_constraints
 from gsc.diffusion.guidance import free_guided, guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.models.library import SkillLibrary
-from gsc.planning.feasibility import all_passed, candidate_checks, rank, walk
+from gsc.planning.constraints import Constraint, compile_constraints
+from gsc.planning.feasibility import all_passed, candidate_checks, rank
 from gsc.planning.problem import ChainProblem, TableChainView, build
+from gsc.planning.repairs import grasps_on_handle, places_from_states, refine_actions
 from gsc.planning.rollout import rollout
 from gsc.world import encoding as E
-from gsc.world.primitives import PRIMITIVES, STROKES
 from gsc.world.scene import Scene
 from gsc.world.skeleton import Skeleton
 
@@ -104,8 +105,11 @@ class PlanParams:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise PlanningError(f"{name} must be a finite number >= 0, got {value}")
-        for spec in self.constraints:
-            Constraint.from_json(spec)  # a malformed spec fails here, naming the field
+        for i, spec in enumerate(self.constraints):
+            try:
+                Constraint.from_json(spec)  # a malformed spec fails here, naming the field
+            except ValueError as e:
+                raise PlanningError(f"constraints[{i}]: {e}") from None
 
     @property
     def num_steps(self) -> int:
@@ -259,44 +263,6 @@ def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Gen
     return problem.known.project(x0.detach()).clamp(-1.0, 1.0)
 
 
-REFINE_RATE = 0.02  # Adam's step on the normalised actions
-
-
-def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, seen: torch.Tensor | None = None) -> torch.Tensor:
-    """The sampled chains with their actions moved `steps` Adam steps up log h, the states left as
-    they are but for where the places now put their objects (`settle_places`). log h reads the
-    chain's own states, or `seen` (N, K + 1, S) where given: the rollout of the drawn actions,
-    which says where a pull left the box that the hook is then set down beside.
-
-    Guidance bends the sampler's path and so must stay gentle (clear_places guidance at weight 100
-    on constrained_packing/1 left 44 % of the candidates with a place at the end of its range and
-    44 % with a box over the rack's edge);
-    once the chain is drawn its actions can be moved straight up the constraint. Only constraints
-    that read actions move anything here (clear_places: where each place sets its object down and
-    how it turns it; the picks stay as drawn, and so does a place of an object that a later pull or
-    push strokes: the stroke's length was drawn for where the chain has it). In 10
-    constrained_packing/1 plans of 16 candidates, none drawn had every place clear and on the rack;
-    after 200 steps 31 % did, and every plan had one."""
-    actions = problem.layout.actions(x0).clone().requires_grad_(True)
-    states = problem.layout.states(x0)
-    read = states if seen is None else seen
-    skeleton = problem.skeleton
-    kept = [k for k, step in enumerate(skeleton) if step.primitive == "place"
-            and any(later.primitive in STROKES and later.args[0] == step.args[0] for later in skeleton[k + 1 :])]
-    optimiser = torch.optim.Adam([actions], lr=REFINE_RATE)
-    for _ in range(steps):
-        optimiser.zero_grad()
-        loss = -log_h(problem.layout.join(read, actions)).sum()
-        if not loss.requires_grad:  # no constraint reads these actions (a chain without places): nothing moves
-            return x0
-        loss.backward()
-        actions.grad[:, kept] = 0.0  # Adam's moments stay zero there: those actions do not move
-        optimiser.step()
-    refined = actions.detach().clamp(-1.0, 1.0)
-    settled = settle_places(problem, refined.numpy(), states.numpy().reshape(x0.shape[0], -1, E.ROWS, E.F))
-    return problem.layout.join(torch.as_tensor(settled.reshape(states.shape)), refined)
-
-
 def plan(
     scene: Scene,
     skeleton,
@@ -326,7 +292,7 @@ def plan(
     for _ in range(params.rounds):
         frames.append([])
         x0 = _draw(problem, params, generator, library, record, timings)
-        batches.append(_assess(problem, x0, library, params.rollout_check, checked))
+        batches.append(_assess(problem, x0, library, params.rollout_check, checked, timings))
         if all_passed(batches[-1]["checks"]).any():
             break
     timings["rounds"] = len(batches)
@@ -342,93 +308,54 @@ def plan(
     )
 
 
+@contextlib.contextmanager
+def _timed(timings: dict, key: str):
+    """Add the time the block takes to `timings[key]` (seconds)."""
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[key] = timings.get(key, 0.0) + time.perf_counter() - start
+
+
 def _draw(problem: ChainProblem, params: PlanParams, generator: torch.Generator, library: SkillLibrary, record,
           timings: dict) -> torch.Tensor:
     """One batch of `params.candidates` chains: sampled, then (as asked) their hook grasps put on the
-    handle, their places set from the states and refined; the time sampling and refining took is
-    added to `timings`."""
-    t0 = time.perf_counter()
-    x0 = sample_chain(problem, params, generator, library, record)
-    timings["sampling_s"] += time.perf_counter() - t0
-    if params.grasps_on_handle:
-        x0 = grasps_on_handle(problem, x0)
-    if params.places_from_states:
-        x0 = places_from_states(problem, x0)
+    handle, their places set from the states and refined; the time each part took is added to `timings`."""
+    with _timed(timings, "sampling_s"):
+        x0 = sample_chain(problem, params, generator, library, record)
+    with _timed(timings, "repairs_s"):
+        if params.grasps_on_handle:
+            x0 = grasps_on_handle(problem, x0)
+        if params.places_from_states:
+            x0 = places_from_states(problem, x0)
     if params.refine and params.constraints:
-        t0 = time.perf_counter()
-        seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
-        log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
-        x0 = refine_actions(problem, x0, log_h, params.refine, seen)
-        timings["refine_s"] = timings.get("refine_s", 0.0) + time.perf_counter() - t0
+        with _timed(timings, "refine_s"):
+            seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
+            log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
+            x0 = refine_actions(problem, x0, log_h, params.refine, seen)
     return x0
 
 
-def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool, checked: bool) -> dict:
+def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool, checked: bool,
+            timings: dict) -> dict:
     """What ranking reads of a batch of chains (N, D): their actions, states and Q scores, the rollout's
-    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`; else none)."""
+    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`; else none); the
+    time each part took is added to `timings`."""
     N, K = x0.shape[0], problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
     actions = action_tensor.numpy()
     r_states = r_scores = None
-    if rollout_check:
-        r_states, r_scores = rollout(problem, library, action_tensor)
-        r_states, r_scores = r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), r_scores.numpy()
-    # where a pull or push leaves things is the dynamics model's to say when it is asked: after the
-    # pull in hook_reach/2 the chain's own states were 12 cm off on average, its rollout 1.6 cm
-    return {"actions": actions, "states": states, "scores": score_candidates(problem, x0, library), "rollout_scores": r_scores,
-            "checks": candidate_checks(problem.skeleton, problem.scene, actions, states, r_states) if checked else {}}
-
-
-def grasps_on_handle(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
-    """The chains with every pick of a hook moved onto the handle's axis (`Pick.on_handle`): there the
-    hook ends up in the hand where the plan's later steps take it to be. Drawn hook grasps were 2 cm
-    off in the hand in most rearrangement_push/2 plans, enough to set the hook down on a box."""
-    pick = PRIMITIVES["pick"]
-    actions = problem.layout.actions(x0).clone()  # (N, K, A)
-    for k, step in enumerate(problem.skeleton):
-        if step.primitive == "pick" and problem.scene.get(step.args[0]).kind == "hook":
-            for n in range(x0.shape[0]):
-                moved = pick.unscale(pick.on_handle(pick.scale(actions[n, k].numpy())))
-                actions[n, k] = torch.as_tensor(np.clip(moved, -1.0, 1.0), dtype=actions.dtype)
-    return problem.layout.join(problem.layout.states(x0), actions)
-
-
-def places_from_states(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
-    """The chains with the action of every place whose object a later step acts on again (picks,
-    pulls, pushes) replaced by the one that sets it down where the chain's state after the place
-    has it (its release height kept): those later links were drawn against that state, so the plan
-    then does what they expect. Places of objects nothing touches again keep their drawn action:
-    taking all places from the states lowered the first 25 hook_reach/2 trials from 16 to 8
-    successes (the hook's state after its place is drawn against a pulled box the chain puts
-    12 cm off)."""
-    place = PRIMITIVES["place"]
-    actions = problem.layout.actions(x0).clone()  # (N, K, A)
-    states = problem.layout.states(x0).numpy().reshape(x0.shape[0], -1, E.ROWS, E.F)
-    for k, step in enumerate(problem.skeleton):
-        if step.primitive != "place" or not any(step.args[0] in later.args for later in problem.skeleton[k + 1 :]):
-            continue
-        obj, target = step.args
-        for n in range(x0.shape[0]):
-            pose = E.decode(states[n, k + 1], problem.scene).get(obj).pose
-            z = place.scale(actions[n, k].numpy())[2]
-            actions[n, k] = torch.as_tensor(place.params_for(problem.scene, obj, target, pose, z), dtype=actions.dtype)
-    return problem.layout.join(problem.layout.states(x0), actions)
-
-
-def settle_places(problem: ChainProblem, actions: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """The states (N, K + 1, rows, F) with every placed object's pose where its place's action puts
-    it, from the state after the place until a later step moves it again."""
-    out = states.copy()
-    for n in range(actions.shape[0]):
-        for k, step, _, after, _ in walk(problem.skeleton, problem.scene, actions[n], states[n]):
-            if step.primitive != "place":
-                continue
-            row = problem.row_of(step.args[0])
-            pose = E.normalize(E.encode(after))[row, list(E.POSE_FEATURES)]
-            until = next((m for m in range(k + 1, len(problem.skeleton)) if row in problem.rows_moved_by(m + 1)), len(problem.skeleton))
-            out[n, k + 1 : until + 1, row][:, list(E.POSE_FEATURES)] = pose  # a view, then its pose columns
-    return out
+    if rollout_check:  # where a pull or push leaves things is the dynamics model's to say (docs/history.md)
+        with _timed(timings, "rollout_s"):
+            r_states, r_scores = rollout(problem, library, action_tensor)
+            r_states, r_scores = r_states.numpy().reshape(N, K + 1, E.ROWS, E.F), r_scores.numpy()
+    with _timed(timings, "q_s"):
+        scores = score_candidates(problem, x0, library)
+    with _timed(timings, "checks_s"):
+        checks = candidate_checks(problem.skeleton, problem.scene, actions, states, r_states) if checked else {}
+    return {"actions": actions, "states": states, "scores": scores, "rollout_scores": r_scores, "checks": checks}
 
 
 @torch.no_grad()

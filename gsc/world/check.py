@@ -8,8 +8,9 @@
 - primitives_per_second: primitive executions (reset, physics, judgement) per second of wall time
   in this one process, so on one core.
 
-`CheckConfig.tasks` picks the tasks (all ten by default) and `primitives` whether the primitives are
-measured too (`gsc world check --tasks T` checks only those tasks).
+`CheckConfig.tasks` picks the tasks by name (all ten by default), `task_files` adds tasks from files,
+and `primitives` says whether the primitives are measured too (`gsc world check --tasks T` and
+`--task-file F` check only those tasks).
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ from gsc.world import predicates as P
 from gsc.world.oracle import solve
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene
-from gsc.world.sim import TableWorld, moved
+from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, validate
 from gsc.world.skill_scenes import VARIANTS, sample_skill_scene
 from gsc.world.layout import SamplingError
-from gsc.world.tasks import TASKS, get, sample_scene
+from gsc.world.tasks import TASKS, get, load_task, sample_scene
 
 SETTLE_S = 0.5
 SETTLE_TOLERANCE = (0.01, np.radians(2.0))
@@ -40,7 +41,8 @@ class CheckConfig:
     seeds: int = 100
     oracle_seeds: int = 20
     seed: int = 0
-    tasks: tuple[str, ...] | None = None  # the tasks to check (default: all ten)
+    tasks: tuple[str, ...] | None = None  # the tasks to check by name (the ten or the held-out suite; default: all ten)
+    task_files: tuple[str, ...] = ()  # ... and these task files
     primitives: bool = True  # also measure the primitives
 
 
@@ -50,12 +52,14 @@ def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
     after = world.read()
     return all(
         d <= SETTLE_TOLERANCE[0] and a <= SETTLE_TOLERANCE[1]
-        for d, a in (moved(o.pose, after.get(o.name).pose) for o in scene.objects)
+        for d, a in (o.pose.distance(after.get(o.name).pose) for o in scene.objects)
     )
 
 
 def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dict:
-    tasks = {name: get(name) for name in (TASKS if config.tasks is None else config.tasks)}  # an unknown name fails here
+    named = TASKS if config.tasks is None and not config.task_files else (config.tasks or ())
+    tasks = {name: get(name) for name in named}  # an unknown name fails here ...
+    tasks.update({t.name: t for t in map(load_task, config.task_files)})  # ... and a malformed file
     variants = VARIANTS if config.primitives else ()
     bar = tqdm(total=len(variants) * config.seeds + len(tasks) * (config.seeds + config.oracle_seeds),
                desc="world check", file=sys.stderr, disable=not progress)
@@ -88,7 +92,11 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 bar.update()
             solved = 0
             for seed in range(config.oracle_seeds):
-                scene = sample_scene(task, seed)
+                try:
+                    scene = sample_scene(task, seed)
+                except SamplingError:  # no scene to solve: counts as unsolved (valid_scenes says why)
+                    bar.update()
+                    continue
                 start = time.perf_counter()
                 result = solve(scene, task.skeleton, task.goal, world, np.random.default_rng([config.seed, seed]))
                 seconds += time.perf_counter() - start
@@ -97,7 +105,7 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 bar.update()
             report["tasks"][name] = {"valid_scenes": valid / config.seeds, "oracle_success": solved / config.oracle_seeds}
     bar.close()
-    report["primitives_per_second"] = executions / seconds
+    report["primitives_per_second"] = executions / seconds if seconds else None
     report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed, "tasks": list(tasks),
-                        "primitives": config.primitives}
+                        "task_files": list(config.task_files), "primitives": config.primitives}
     return report
