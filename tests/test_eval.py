@@ -76,6 +76,9 @@ def test_report_builds_the_main_and_held_out_tables_from_the_test_split(tmp_path
     assert "| hook_reach/1 | 0.75 | 1.00 | 0.50 | 0.75 | 0.25 | pending | pending | 0.84 | 0.88 | 0.54 | 4 |" in table
     assert f"| {heldout} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | 4 |" in table
     assert json.loads((tmp_path / "summary.json").read_text()) == summary  # the test split's is the headline
+    readme = (tmp_path / "test" / "headline.md").read_text()
+    assert "| hook_reach/1 | 0.75 | 1.00 | 0.50 | 0.75 | 0.84 | 4 |" in readme
+    assert f"| {heldout.split('/')[1]} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | 4 |" in readme
     assert (tmp_path / "test" / "success.png").stat().st_size > 1000
     assert "step 2 pull: x (1)" in (tmp_path / "test" / "failures.md").read_text()
 

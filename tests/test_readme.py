@@ -1,9 +1,20 @@
-"""The README's quick start runs as written (with the shipped models), so it cannot rot."""
+"""The README's quick start runs as written (with the shipped models), and its results are the test
+split's summary as `gsc report` renders it, so neither can rot."""
 
+import json
 import re
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+from gsc.eval.report import headline
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+
+
+def test_the_results_table_is_the_test_splits_summary():
+    summary = json.loads((ROOT / "docs" / "results" / "summary.json").read_text())
+    assert summary["split"] == "test" and summary["tasks"]
+    assert headline(summary) in README.read_text()
 
 
 def quick_start() -> str:

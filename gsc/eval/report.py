@@ -91,6 +91,53 @@ def markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def headline(summary: dict) -> str:
+    """The README's results: single-shot and best-of-5 of both presets beside the paper's GSC, then the
+    held-out suite (no paper figures: the paper never ran those skeletons)."""
+    cols = (("full", "GSC full"), ("full_best_of_k", "best-of-5"), ("paper", "GSC paper"), ("paper_best_of_k", "best-of-5"))
+    head = " | ".join(label for _, label in cols)
+    main = [f"| task | {head} | paper's GSC | trials |", "|---|" + "---|" * (len(cols) + 2)]
+    held = [f"| held-out task | steps | {head} | trials |", "|---|---|" + "---|" * (len(cols) + 1)]
+    for task, row in summary["tasks"].items():
+        cells = " | ".join(_cell(row, k) for k, _ in cols)
+        trials = " / ".join(dict.fromkeys(str(row[k]) for k in ("full_trials", "paper_trials") if k in row))  # full / paper where they differ
+        if task in summary["heldout"]:
+            held.append(f"| {task.split('/', 1)[1]} | {len(HELDOUT[task].skeleton)} | {cells} | {trials} |")
+        else:
+            paper = PAPER.get(task, {}).get("gsc")
+            main.append(f"| {task} | {cells} | {'-' if paper is None else f'{paper:.2f}'} | {trials} |")
+    return "\n".join(main) + ("\n\n" + "\n".join(held) if len(held) > 2 else "") + "\n"
+
+
+# Failure classes, first match wins: (name, how it compares with STAP's judges, does a trial's reason belong)
+CAUSES = (
+    ("contact on a place, pull or push approach", "stricter than STAP, whose place, pull and push fail on a bystander moved 5 cm or 5 deg, not on a touch",
+     lambda prim, why: "during the approach" in why and prim != "pick"),
+    ("contact on a pick approach", "as STAP's pick", lambda prim, why: "during the approach" in why),
+    ("a bystander moved 5 cm or 5 deg", "as STAP", lambda prim, why: "was disturbed" in why or "was moved" in why),
+    ("the step's effect not reached", "the sample did not do what its chain predicted",
+     lambda prim, why: any(w in why for w in ("did not end up", "fell over", "(needs 1 cm)", "still outside", "slipped"))),
+    ("grasp or reach", "the fingers or the arm", lambda prim, why: "grasp failed" in why or "short of its" in why),
+)
+
+
+def cause_class(primitive: str | None, reason: str) -> str:
+    return next((name for name, _, belongs in CAUSES if belongs(primitive, reason)), "other")
+
+
+def _causes_line(trials: list[dict]) -> str:
+    """The failed trials by class, and how many of them a later candidate of the best-of-k saved (the
+    ranking had put a failing chain first)."""
+    failed = [t for t in trials if not t["success"]]
+    counts: dict[str, int] = {}
+    for t in failed:
+        c = cause_class(t.get("failed_primitive"), t.get("reason", ""))
+        counts[c] = counts.get(c, 0) + 1
+    by_class = ", ".join(f"{name} {n}" for name, n in sorted(counts.items(), key=lambda kv: -kv[1])) or "none"
+    saved = sum(bool(t.get("best_of_k_success")) for t in failed)
+    return f"{len(failed)} failed: {by_class}; {saved} of them succeeded with a later candidate"
+
+
 def failures_markdown(root: str | Path, split: str = "test", top: int = 4) -> str:
     """Per task, each GSC preset's most frequent failures (step, primitive, cause), and for each how
     often its chosen chain failed a physical check and how that chain then fared."""
@@ -113,7 +160,9 @@ def failures_markdown(root: str | Path, split: str = "test", top: int = 4) -> st
             checked = (f"chosen chains failing a check {len(flagged)} (succeeded {rate(flagged)}), passing all {len(clean)} "
                        f"(succeeded {rate(clean)})") if any("chosen_checks" in t for t in trials) else "checks of the chosen chains not recorded"
             lines.append(f"- **{task}**, `{preset}`: {s['success']:.2f} single-shot, {s['best_of_k_success']:.2f} best-of-"
-                         f"{s['best_of']}; {checked}. Failures: {causes}.")
+                         f"{s['best_of']}; {checked}. Failures: {causes}. By class: {_causes_line(trials)}.")
+    lines += ["", "Failure classes and how each compares with STAP's judges:", ""]
+    lines += [f"- {name}: {how}." for name, how, _ in CAUSES]
     return "\n".join(lines) + "\n"
 
 
@@ -144,7 +193,8 @@ def plot(summary: dict, path: Path) -> None:
 
 
 def build(root: str | Path = "docs/results", split: str = "test") -> dict:
-    """Write `<root>/<split>/summary.json`, `table.md`, `failures.md` and `success.png`; the test split's
+    """Write `<root>/<split>/summary.json`, `table.md`, `headline.md` (the README's tables), `failures.md`
+    and `success.png`; the test split's
     summary is also `<root>/summary.json`, the headline."""
     root = Path(root)
     summary = collect_summary(root, split)
@@ -155,6 +205,7 @@ def build(root: str | Path = "docs/results", split: str = "test") -> dict:
     if split == "test":
         (root / "summary.json").write_text(text)
     (out / "table.md").write_text(markdown(summary))
+    (out / "headline.md").write_text(headline(summary))
     (out / "failures.md").write_text(failures_markdown(root, split))
     if summary["tasks"]:
         plot(summary, out / "success.png")

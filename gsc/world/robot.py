@@ -11,11 +11,10 @@ The IK runs on a copy of the arm in a physics client of its own, so that it can 
 last target rather than from where the real arm is: each point of the line is then solved next to
 the one before, and the line becomes one continuous joint path; where that path would turn a joint
 faster than `MAX_JOINT_SPEED`, its stretch of the line is taken more slowly (`TableWorld`). Started
-from the arm's actual joints, which lag behind their targets, the IK let the arm's redundancy swing
-where joints 1 and 3 come into line (joint 2 near zero): in constrained_packing/2 trial 33 joint 1
-turned 1.9 rad during one pick's 36 cm descent, the tool swung 5.6 cm off its line and a finger
-came down on the box it was to grasp. Solved from the last target, the path there is exact but
-asks joint 1 for 5.6 rad/s, which the motors do not follow: the tool still left its line by 4.7 cm.
+from the arm's actual joints, which lag behind their targets, the IK lets the arm's redundancy swing
+where joints 1 and 3 come into line (joint 2 near zero) and the tool leaves its line; solved from the
+last target, the path is exact but can ask a joint for more speed than its motor gives, hence the
+slowing (docs/history.md has the case that showed both).
 """
 
 from __future__ import annotations
