@@ -313,6 +313,31 @@ def _add_toy(sub: argparse._SubParsersAction) -> None:
     toy.set_defaults(func=_toy)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from gsc.export import session_glb
+
+    if not args.glb.endswith(".glb"):
+        raise UsageError(f"--glb {args.glb}: the file name must end in .glb (glTF binary)")
+    data, what = session_glb(args.session, args.what)
+    path = Path(args.glb)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    except OSError as e:
+        raise UsageError(f"--glb {args.glb}: cannot write it ({e.strerror or e})") from None
+    print(f"{path}: {what} ({len(data) / 1024:.0f} KiB)")
+    return 0
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="a session's scene or chosen plan to glTF (.glb), through trimesh")
+    p.add_argument("--session", required=True, help="sessions/NAME (or its session.json)")
+    p.add_argument("--glb", required=True, help="the .glb file to write")
+    p.add_argument("--what", choices=["plan", "scene"], default=None,
+                   help="plan: one node per state of the chosen chain (default where the session has a plan); scene: its scene")
+    p.set_defaults(func=_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from gsc.execution.commands import add_execute
     from gsc.perception.commands import add_perceive
@@ -320,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gsc", description="Generative Skill Chaining")
     sub = parser.add_subparsers(dest="cmd", required=True)
     add_execute(sub)
+    _add_export(sub)
     add_perceive(sub)
     _add_world(sub)
     _add_collect(sub)

@@ -1,8 +1,8 @@
 """Triangle meshes of the things the studio draws, built from the world's procedural parts.
 
-`object_mesh(kind, size)` merges an object's parts (`gsc.world.objects.parts`) into one mesh in
-the object's frame, so the live objects, the ghosts of the chain and the exported animation draw
-exactly the shapes the simulator collides. Colours are RGB uint8 triples (viser's convention).
+`object_mesh(kind, size)` is the object's trimesh mesh (`gsc.world.meshes`, from the parts of
+`gsc.world.objects.parts`) as arrays, so the live objects, the ghosts of the chain, the exported
+animation and the glTF export draw exactly the shapes the simulator collides. Colours are RGB uint8 triples (viser's convention).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from gsc.world import objects as O
+from gsc.world import meshes
 from gsc.world.poses import to_matrix
 
 Mesh = tuple[np.ndarray, np.ndarray]  # vertices (V, 3) float32, faces (F, 3) uint32
@@ -67,15 +67,12 @@ def merge(meshes: list[Mesh]) -> Mesh:
 
 @lru_cache(maxsize=64)
 def _object_mesh(kind: str, size: tuple[float, float, float]) -> Mesh:
-    meshes = []
-    for part in O.parts(kind, size):
-        local = box(part.size) if part.shape == "box" else cylinder(part.size[0], part.size[2])
-        meshes.append(transform(local, part.pose.position, part.pose.orientation))
-    return merge(meshes)
+    mesh = meshes.object_mesh(kind, size)
+    return np.asarray(mesh.vertices, dtype=np.float32), np.asarray(mesh.faces, dtype=np.uint32)
 
 
 def object_mesh(kind: str, size) -> Mesh:
-    """The object's solid parts as one mesh in its own frame."""
+    """The object's solid parts as one mesh in its own frame (`gsc.world.meshes`, which the glTF export writes too)."""
     return _object_mesh(kind, tuple(round(float(s), 6) for s in size))
 
 

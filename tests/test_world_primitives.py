@@ -115,6 +115,9 @@ def test_placing_onto_another_box_is_a_collision(world):
     out = PLACE.execute(world, held.scene, ("red_box", "table"), params)
     assert not out.success
     assert "blue_box" in out.reason
+    blue = scene.get("blue_box")  # the outcome says where: on the blue box's top, under the red box
+    assert out.contact is not None and np.hypot(out.contact[0] - x, out.contact[1] - y) < 0.06
+    assert abs(out.contact[2] - (blue.pose.position[2] + blue.size[2] / 2)) < 0.02
 
 
 def test_motion_script_json_round_trip(world):

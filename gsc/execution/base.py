@@ -54,6 +54,7 @@ class StepReport:
     status: str  # "running" | "succeeded" | "failed" | "stopped"
     reason: str = ""  # why it failed or stopped
     scene: Scene | None = None  # the world after the step, when known
+    contact: tuple[float, float, float] | None = None  # where a collision the reason names happened, when the backend knows
 
 
 @dataclass

@@ -95,7 +95,7 @@ class SimExecutor(OwnsWorld):
                     out = Outcome(False, str(e), scene)
                 self.outcomes.append(out)
                 scene = out.scene
-                report = StepReport(i, step, "succeeded" if out.success else "failed", out.reason, scene)
+                report = StepReport(i, step, "succeeded" if out.success else "failed", out.reason, scene, out.contact)
                 result.reports.append(report)
                 _report(progress, report)
                 if not out.success:

@@ -34,6 +34,7 @@ class Record:
     """What happened while a script ran: the contacts of the robot and its load, by phase."""
 
     contacts: dict[str, set[str]] = field(default_factory=dict)  # phase -> names touched
+    points: dict[str, dict[str, tuple[float, float, float]]] = field(default_factory=dict)  # phase -> name -> first contact (world)
     grasped: str | None = None  # what the last grasp command caught
     grasp_failure: str | None = None
     missed: list[tuple[str, float]] = field(default_factory=list)  # (phase, tool error in m) of moves that fell short
@@ -41,6 +42,10 @@ class Record:
 
     def touched(self, phase: str) -> set[str]:
         return self.contacts.get(phase, set())
+
+    def point(self, phase: str, name: str) -> tuple[float, float, float] | None:
+        """Where the robot or its load first touched `name` in `phase` (on `name`'s surface), if it did."""
+        return self.points.get(phase, {}).get(name)
 
 
 class TableWorld:
@@ -247,13 +252,16 @@ class TableWorld:
 
     def _note_contacts(self, record: Record, phase: str) -> None:
         touched = record.contacts.setdefault(phase, set())
+        points = record.points.setdefault(phase, {})
         movers = [self.robot.body] + ([self.body(self._held)] if self._held else [])
         for body in movers:
             for c in pb.getContactPoints(bodyA=body, physicsClientId=self.c):
                 other = c[2]
                 if other in movers or other == self.table:
                     continue
-                touched.add(self.name_of(other))
+                name = self.name_of(other)
+                touched.add(name)
+                points.setdefault(name, tuple(float(v) for v in c[6]))
 
     # --- running a motion script -----------------------------------------------------------------
 

@@ -42,6 +42,7 @@ class Outcome:
     scene: Scene  # the world after the step (the input scene when it never ran)
     script: MotionScript | None = None
     record: Record | None = None
+    contact: tuple[float, float, float] | None = None  # where the collision the reason names happened (world)
 
 
 class Primitive(ABC):
@@ -148,13 +149,15 @@ class Primitive(ABC):
         after = world.read()
         if world.lost:
             return Outcome(False, f"physics blew up: {', '.join(world.lost)} left the world", after, script, record)
+        collision = collisions(record, "approach", self.may_touch(args), self.collision_words)
         reason = (
-            collisions(record, "approach", self.may_touch(args), self.collision_words)
+            collision
             or reach_failure(record)
             or self.judge(scene, after, record, args, physical)
             or disturbance(scene, after, keep=args)
         )
-        return Outcome(reason is None, reason or "", after, script, record)
+        contact = collision_point(record, "approach", self.may_touch(args)) if collision else None
+        return Outcome(reason is None, reason or "", after, script, record, contact)
 
 
 # --- shared helpers -------------------------------------------------------------------------------
@@ -178,9 +181,19 @@ def disturbance(before: Scene, after: Scene, keep) -> str | None:
     return None
 
 
+def _hits(record: Record, phase: str, allowed) -> list[str]:
+    return sorted(record.touched(phase) - set(allowed))
+
+
 def collisions(record: Record, phase: str, allowed, words: str = "collided with") -> str | None:
-    hit = sorted(record.touched(phase) - set(allowed))
+    hit = _hits(record, phase, allowed)
     return f"{words} {', '.join(hit)} during the {phase}" if hit else None
+
+
+def collision_point(record: Record, phase: str, allowed) -> tuple[float, float, float] | None:
+    """Where the first object `collisions` names was touched."""
+    hit = _hits(record, phase, allowed)
+    return record.point(phase, hit[0]) if hit else None
 
 
 def lift_first(scene: Scene) -> list[Move]:
