@@ -20,6 +20,7 @@ from pathlib import Path
 
 import viser
 
+from gsc.export import chain_glb, chain_scenes, scene_glb
 from gsc.models.library import SkillLibrary
 from gsc.planning.planner import PRESETS, PlanningError, PlanParams
 from gsc.session import SessionError, check_name
@@ -33,7 +34,10 @@ from studio import task_files
 from studio.chain import ChainSpec, parse_ranks
 from studio.chain_view import ChainView
 from studio.executor_panel import ExecutorPanel, RobotFactory, franka_backend
-from studio.export import animation_html, set_camera
+from studio.camera import CameraBar
+from studio.evaluate_panel import EvaluatePanel, Evaluator
+from studio.export import animation_html
+from studio.failures import FailurePanel, FailureView
 from studio.goal_panel import GoalPanel
 from studio.params_panel import ConstraintsPanel, ParamsPanel
 from studio.placement import PlacementError, place, settled, yaw_of_gizmo
@@ -80,13 +84,15 @@ class Studio:
         task = get(task) if isinstance(task, str) else task
         self.state = S.new_state(task, seed, settled(self.world, sample_scene(task, seed)), PlanParams.preset(preset))
 
-        set_camera(server)
         server.gui.configure_theme(control_width="large", show_share_button=False)
         self.view = SceneView(server, on_release=self.release)
         self.chain_view = ChainView(server.scene)
+        self.failure_view = FailureView(server.scene)
+        self.evaluator = Evaluator(self)
         gui = server.gui
         gui.add_markdown("**GSC Studio**: generative skill chaining")
         self.plan_bar = PlanBar(self)
+        self.camera = CameraBar(self)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Task"):
             self.task_panel = TaskPanel(self)
@@ -99,6 +105,9 @@ class Studio:
             self.player = PlayerPanel(self)
         with tabs.add_tab("Run"):
             self.executor_panel = ExecutorPanel(self)
+            self.failure_panel = FailurePanel(self)
+        with tabs.add_tab("Evaluate"):
+            self.evaluate_panel = EvaluatePanel(self)
         with tabs.add_tab("Sessions"):
             self.sessions_panel = SessionsPanel(self)
         self.refresh()
@@ -122,9 +131,10 @@ class Studio:
             if self.state.scene.joints is None:  # a scene without joint angles: the arm as the world solved it
                 self.view.set_robot(self.world.robot.joints(), self.world.robot.width())
             for panel in (self.plan_bar, self.task_panel, self.goal_panel, self.params_panel, self.constraints_panel,
-                          self.player, self.executor_panel, self.sessions_panel):
+                          self.player, self.executor_panel, self.failure_panel, self.evaluate_panel, self.sessions_panel):
                 panel.refresh()
             self._draw_chain()
+            self.failure_view.draw(self.state.failure)
 
     def refuse_if_busy(self, client, what: str) -> bool:
         busy = self.jobs.busy
@@ -137,6 +147,7 @@ class Studio:
         """The scene or skeleton changed: an earlier plan no longer applies."""
         st = self.state
         st.plan, st.trace, st.step, st.rank = None, None, 0, 0
+        st.focus, st.failure = None, None
         self.runs.reports = []
         S.recheck_constraints(st)
         self.refresh()
@@ -157,6 +168,7 @@ class Studio:
                 return self.refresh()
             S.select_task(self.state, chosen, int(seed), scene)
             self._problem_changed()
+            self.camera.frame_all()
 
     def edit_goal(self, edit: Callable[[S.StudioState], None], client=None) -> None:
         """Change the goal predicates (a plan stays: the goal judges execution, the planner does not read it)."""
@@ -197,8 +209,24 @@ class Studio:
             S.select_task(self.state, task, self.state.seed, scene)
             self.status = f"Loaded task {task.name} from {file_name}."
             self._problem_changed()
+            self.camera.frame_all()
             self.notify(client, "Task loaded", f"{task.name} ({len(task.skeleton)} steps, goal {', '.join(task.goal)})")
             return True
+
+    def replay(self, task: Task, seed: int, scene, params: PlanParams, client=None) -> Job | None:
+        """Open `task` on `scene` (drawn with `seed` and not settled again, as an evaluation's trial drew it),
+        with `params` and `seed` for the sampler, and plan it: the trial's plan comes out again."""
+        with self.lock:
+            if self.refuse_if_busy(client, "open a trial"):
+                return None
+            self.world.reset(scene)
+            S.select_task(self.state, task, seed, scene)
+            S.apply_params(self.state, params)
+            self.state.sampler_seed = int(seed)
+            self.status = f"Planning {task.name} again from seed {seed}..."
+            self._problem_changed()
+            self.camera.frame_all()
+            return self.plan(client)
 
     def edit_skeleton(self, edit: Callable[[S.StudioState], None], client=None) -> None:
         with self.lock:
@@ -348,10 +376,10 @@ class Studio:
         if trace is None or not trace.frames:
             self.chain_view.clear()
             return
-        shown = tuple(S.shown_candidates(self.state))
-        frame = self.frames.get(trace, self.state.step, shown)
+        shown, focus = tuple(S.shown_candidates(self.state)), self.state.focus
+        frame = self.frames.get(trace, self.state.step, shown, focus)
         with self.server.atomic():
-            self.chain_view.draw(frame, trace.spec.scene, (trace.serial, shown))
+            self.chain_view.draw(frame, trace.spec.scene, (trace.serial, shown, focus))
 
     def set_shown(self, text: str, client=None) -> None:
         with self.lock:
@@ -364,6 +392,14 @@ class Studio:
                 return
             self.state.shown = text
             self._draw_chain()
+
+    def set_focus(self, step: int | None) -> None:
+        """Draw one step of the chain (0-based), or every step (None)."""
+        with self.lock:
+            self.state.focus = step if step is None or 0 <= step < len(self.state.skeleton) else None
+            self._draw_chain()
+            with self.quiet:
+                self.player.refresh()
 
     def choose(self, rank: int) -> None:
         with self.lock:
@@ -401,6 +437,7 @@ class Studio:
             self.frames.clear()
             self.status = f"Loaded session {name}."
             self.refresh()
+            self.camera.frame_all()
             self.notify(client, "Session loaded", name)
             return True
 
@@ -428,9 +465,37 @@ class Studio:
                 pass
         return path
 
+    def export_glb(self, what: str, name: str, client=None) -> Path | None:
+        """Write the scene, or the chosen plan's chain (`what`: "scene" or "plan"), as `sessions/NAME/<what>.glb`
+        (gsc.export, through trimesh) and offer it as a download."""
+        with self.lock:
+            name = name or sessions_io.default_name(self.state)
+            if what == "plan" and self.state.plan is None:
+                self.notify(client, "Nothing to export", "Plan first: the plan's file holds its chain of states.", error=True)
+                return None
+            plan = S.chosen(self.state) if what == "plan" else None
+            scene = self.state.scene
+        try:
+            folder = self.sessions_root / check_name(name)
+        except SessionError as e:
+            self.notify(client, "glTF not exported", str(e), error=True)
+            return None
+        data = chain_glb(chain_scenes(plan.scene, plan.states)) if plan is not None else scene_glb(scene)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{what}.glb"
+        path.write_bytes(data)
+        self.notify(client, "glTF exported", str(path))
+        if client is not None:
+            try:
+                client.send_file_download(f"{name}_{what}.glb", data, save_immediately=True)
+            except Exception:
+                pass
+        return path
+
     # --- shutdown -------------------------------------------------------------------------------
 
     def close(self) -> None:
+        self.evaluator.close()
         self.player.pause()
         self.jobs.cancel()
         self.jobs.wait(10.0)

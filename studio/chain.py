@@ -131,13 +131,16 @@ class Markers:
     grasp_pos: list = field(default_factory=list)
     grasp_wxyz: list = field(default_factory=list)
     grasp_link: list = field(default_factory=list)
+    grasp_alpha: list = field(default_factory=list)  # the candidate's opacity (candidate_opacities)
     place_pos: list = field(default_factory=list)
     place_wxyz: list = field(default_factory=list)
     place_size: list = field(default_factory=list)
     place_link: list = field(default_factory=list)
+    place_alpha: list = field(default_factory=list)
     hook_pos: list = field(default_factory=list)
     hook_wxyz: list = field(default_factory=list)
     hook_link: list = field(default_factory=list)
+    hook_alpha: list = field(default_factory=list)
     strokes: list = field(default_factory=list)  # (2, 3) head-centre start -> end
     stroke_link: list = field(default_factory=list)
 
@@ -161,13 +164,17 @@ class ChainFrame:
         )
 
 
+OTHER_OPACITY = 0.2  # the ghosts of every shown candidate but the first
+
+
 def candidate_opacities(count: int) -> np.ndarray:
-    """Per-candidate opacity multipliers: the first shown (the best ranked) most solid."""
-    return np.linspace(1.0, 0.45, count) if count > 1 else np.ones(count)
+    """Per-candidate opacities: the first shown (the best ranked) solid, the others faint, so its chain reads at once."""
+    return np.array([1.0] + [OTHER_OPACITY] * (count - 1)) if count else np.ones(0)
 
 
-def chain_frame(spec: ChainSpec, x: np.ndarray, markers: bool = True) -> ChainFrame:
-    """The drawable chain of the shown candidates' denoised chains x (C, D), in the order given."""
+def chain_frame(spec: ChainSpec, x: np.ndarray, markers: bool = True, link: int | None = None) -> ChainFrame:
+    """The drawable chain of the shown candidates' denoised chains x (C, D), in the order given; with
+    `link` (a 0-based step) only that step: the states it leads to, its paths and its action's marker."""
     C, K = x.shape[0], spec.num_links
     states = spec.states(x)
     pos, wxyz = object_poses(states, spec.symmetry)  # (C, K + 1, n, 3), (C, K + 1, n, 4)
@@ -177,7 +184,7 @@ def chain_frame(spec: ChainSpec, x: np.ndarray, markers: bool = True) -> ChainFr
     segments, seg_colors = [], []
     for j, o in enumerate(spec.scene.objects):
         row = 2 + j
-        nodes = [k for k in range(1, K + 1) if row in spec.moved[k]]
+        nodes = [k for k in range(1, K + 1) if row in spec.moved[k] and (link is None or k == link + 1)]
         if not nodes:
             continue
         idx = np.array(nodes)
@@ -194,26 +201,29 @@ def chain_frame(spec: ChainSpec, x: np.ndarray, markers: bool = True) -> ChainFr
     path_colors = np.concatenate(seg_colors) if seg_colors else np.zeros((0, 2, 3), dtype=np.uint8)
     m = Markers()
     if markers:
-        _add_markers(m, spec, pos, wxyz, spec.actions(x))
+        _add_markers(m, spec, pos, wxyz, spec.actions(x), link, alpha)
     return ChainFrame(ghosts, paths.astype(np.float32), path_colors.astype(np.uint8), m, link_colors)
 
 
-def _add_markers(m: Markers, spec: ChainSpec, pos: np.ndarray, wxyz: np.ndarray, actions: np.ndarray) -> None:
+def _add_markers(m: Markers, spec: ChainSpec, pos: np.ndarray, wxyz: np.ndarray, actions: np.ndarray, link: int | None,
+                 alpha: np.ndarray) -> None:
     for c in range(pos.shape[0]):
         for k, step in enumerate(spec.skeleton, start=1):
+            if link is not None and k != link + 1:
+                continue
             prim = PRIMITIVES[step.primitive]
             scene = node_scene(spec.scene, pos[c, k - 1], wxyz[c, k - 1], step.args)
             physical = prim.scale(actions[c, k - 1])
             if step.primitive == "pick":
                 g = prim.grasp_pose(scene, step.args[0], physical)
-                m.grasp_pos.append(g.position), m.grasp_wxyz.append(g.orientation), m.grasp_link.append(k - 1)
+                m.grasp_pos.append(g.position), m.grasp_wxyz.append(g.orientation), m.grasp_link.append(k - 1), m.grasp_alpha.append(alpha[c])
             elif step.primitive == "place":
                 p = prim.object_pose(scene, step.args[0], step.args[1], physical)
                 m.place_pos.append(p.position), m.place_wxyz.append(p.orientation), m.place_link.append(k - 1)
-                m.place_size.append(scene.get(step.args[0]).size)
+                m.place_size.append(scene.get(step.args[0]).size), m.place_alpha.append(alpha[c])
             else:
                 start, end = prim.hook_poses(scene, step.args[0], physical)
-                m.hook_pos.append(start.position), m.hook_wxyz.append(start.orientation), m.hook_link.append(k - 1)
+                m.hook_pos.append(start.position), m.hook_wxyz.append(start.orientation), m.hook_link.append(k - 1), m.hook_alpha.append(alpha[c])
                 m.strokes.append((start.transform(HEAD_CENTRE), end.transform(HEAD_CENTRE)))
                 m.stroke_link.append(k - 1)
 

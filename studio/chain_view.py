@@ -4,7 +4,8 @@ Ghosts are batched meshes, one node per moved object (an instance per candidate 
 player frame only reassigns pose arrays; the nodes are rebuilt only when what is shown changes
 (another plan, other candidates). Markers: a hand glyph at every grasp pose, a wireframe box at
 every placement, a wireframe hook where a stroke starts with an arrow along the stroke, and line
-segments joining each object's positions along the chain; all coloured by the link they belong to.
+segments joining each object's positions along the chain; all coloured by the link they belong to,
+the first candidate shown (the best ranked) solid and the others faint (`chain.candidate_opacities`).
 """
 
 from __future__ import annotations
@@ -19,12 +20,15 @@ from studio import geometry as G
 from studio.chain import ChainFrame
 
 ROOT = "/chain"
-GHOST_OPACITY = 0.45
 PATH_THICKNESS = 0.004
 
 
 def _colors(links, link_colors: np.ndarray) -> np.ndarray:
     return link_colors[np.asarray(links, dtype=int)] if len(links) else np.zeros((0, 3), dtype=np.uint8)
+
+
+def _alpha(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.float32)
 
 
 class ChainView:
@@ -56,7 +60,7 @@ class ChainView:
         else:
             self._update(frame)
 
-    def _batched(self, name: str, mesh, pos, wxyz, colors, opacities=None, scales=None, wireframe=False, opacity=GHOST_OPACITY):
+    def _batched(self, name: str, mesh, pos, wxyz, colors, opacities=None, scales=None, wireframe=False, opacity=1.0):
         if len(pos) == 0:
             return
         self._nodes[name] = self.api.add_batched_meshes_simple(
@@ -76,11 +80,11 @@ class ChainView:
                 f"{ROOT}/paths", frame.paths, frame.path_colors, thickness=PATH_THICKNESS,
             )
         m, lc = frame.markers, frame.link_colors
-        self._batched("grasps", G.gripper_marker(), m.grasp_pos, m.grasp_wxyz, _colors(m.grasp_link, lc), opacity=0.8)
-        self._batched("places", G.unit_cube(), m.place_pos, m.place_wxyz, _colors(m.place_link, lc), scales=m.place_size,
-                      wireframe=True, opacity=1.0)
+        self._batched("grasps", G.gripper_marker(), m.grasp_pos, m.grasp_wxyz, _colors(m.grasp_link, lc), _alpha(m.grasp_alpha))
+        self._batched("places", G.unit_cube(), m.place_pos, m.place_wxyz, _colors(m.place_link, lc), _alpha(m.place_alpha),
+                      scales=m.place_size, wireframe=True)
         self._batched("hooks", G.object_mesh("hook", O.HOOK_SIZE), m.hook_pos, m.hook_wxyz, _colors(m.hook_link, lc),
-                      wireframe=True, opacity=1.0)
+                      _alpha(m.hook_alpha), wireframe=True)
         if m.strokes:
             self._nodes["strokes"] = self.api.add_arrows(
                 f"{ROOT}/strokes", np.asarray(m.strokes, dtype=np.float32),

@@ -12,18 +12,11 @@ import io
 
 import viser
 
+from studio import camera
 from studio import state as S
 from studio.chain import chain_frame
 from studio.chain_view import ChainView
 from studio.scene_view import SceneView
-
-CAMERA_POSITION = (1.25, -1.05, 0.95)
-CAMERA_LOOK_AT = (0.30, 0.12, 0.05)
-
-
-def set_camera(server: viser.ViserServer) -> None:
-    server.initial_camera.position = CAMERA_POSITION
-    server.initial_camera.look_at = CAMERA_LOOK_AT
 
 
 def animation_html(trace: S.Trace, shown: list[int], fps: float = 12.0, hold_s: float = 1.5) -> str:
@@ -33,7 +26,7 @@ def animation_html(trace: S.Trace, shown: list[int], fps: float = 12.0, hold_s: 
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its address banner; this server is private
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        set_camera(server)
+        camera.apply(server.initial_camera, camera.framing(camera.work_points(trace.spec.scene), panel=0.0))  # no panel there
         SceneView(server).draw(trace.spec.scene)
         chain = ChainView(server.scene)
         recorder = server.get_scene_serializer()

@@ -109,3 +109,10 @@ def chain_colors(n: int) -> np.ndarray:
     i = np.minimum(x.astype(int), len(_STOPS) - 2)
     f = (x - i)[:, None]
     return np.round(_STOPS[i] * (1 - f) + _STOPS[i + 1] * f).astype(np.uint8)
+
+
+def box_edges(low, high) -> np.ndarray:
+    """The 12 edges (12, 2, 3) of the axis-aligned box from `low` to `high`."""
+    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (low[2], high[2])])
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+    return corners[np.array(pairs)].astype(np.float32)

@@ -124,7 +124,7 @@ class ParamsPanel:
                 self.per_link = gui.add_checkbox("gamma per link", state.params.gammas is not None,
                                                  hint="A gamma of its own at each shared state of the chain")
                 self._links_parent = gui.add_folder(None)
-        self.seed = gui.add_number("Sampler seed", state.sampler_seed, min=0, max=2**31 - 1, step=1,
+        self.seed = gui.add_number("Sampler seed", state.sampler_seed, min=0, max=S.SEED_LIMIT - 1, step=1,
                                    hint="The sampler's noise (not a planner parameter)")
         self._links_k: tuple | None = None
 

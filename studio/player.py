@@ -14,12 +14,25 @@ from typing import TYPE_CHECKING
 
 from studio import state as S
 from studio.chain import ChainFrame, chain_frame
+from studio.widgets import set_options
 
 if TYPE_CHECKING:
     from studio.app import Studio
 
 LIVE_HZ = 10.0
 CACHE_FRAMES = 512
+ALL_STEPS = "all steps"
+
+
+def step_options(state: S.StudioState) -> tuple[str, ...]:
+    """The Chain steps choices: every step, or one ("2. pull(yellow_box, hook)", a cross on the one the last run failed at)."""
+    bad = state.failure.index if state.failure is not None else None
+    return (ALL_STEPS, *(f"{i + 1}. {step}" + (" ✗" if i == bad else "") for i, step in enumerate(state.skeleton)))
+
+
+def focus_of(option: str) -> int | None:
+    """A Chain steps choice -> the 0-based step, or None for every step."""
+    return None if option == ALL_STEPS else int(option.split(".", 1)[0]) - 1
 
 
 class FrameCache:
@@ -28,11 +41,11 @@ class FrameCache:
     def __init__(self, size: int = CACHE_FRAMES):
         self.size, self._frames = size, OrderedDict()
 
-    def get(self, trace: S.Trace, step: int, shown: tuple[int, ...]) -> ChainFrame:
-        key = (trace.serial, step, shown)
+    def get(self, trace: S.Trace, step: int, shown: tuple[int, ...], link: int | None = None) -> ChainFrame:
+        key = (trace.serial, step, shown, link)
         frame = self._frames.get(key)
         if frame is None:
-            frame = chain_frame(trace.spec, trace.frames[step][list(shown)])
+            frame = chain_frame(trace.spec, trace.frames[step][list(shown)], link=link)
             self._frames[key] = frame
             if len(self._frames) > self.size:
                 self._frames.popitem(last=False)
@@ -53,6 +66,8 @@ class PlayerPanel:
         self.play = gui.add_button("Play", disabled=True)
         self.fps = gui.add_slider("Speed (steps/s)", 1, 60, 1, 12)
         self.shown = gui.add_text("Candidates shown (ranks)", studio.state.shown, hint="e.g. 1-4 or 1, 3, 5")
+        self.focus = gui.add_dropdown("Chain steps", (ALL_STEPS,), initial_value=ALL_STEPS,
+                                      hint="Draw every step of the chain, or one (a failed one is marked)")
         self.show_chain = gui.add_checkbox("Show the chain", True)
         self.follow = gui.add_checkbox("Follow sampling", True, hint="Jump to each new sampler step while planning runs")
         with gui.add_folder("Candidates"):
@@ -65,6 +80,7 @@ class PlayerPanel:
         self.timeline.on_update(on(lambda e: studio.show_step(int(self.timeline.value))))
         self.play.on_click(on(lambda e: self.toggle()))
         self.shown.on_update(on(lambda e: studio.set_shown(self.shown.value, e.client)))
+        self.focus.on_update(on(lambda e: studio.set_focus(focus_of(self.focus.value))))
         self.show_chain.on_update(on(lambda e: studio.chain_view.set_visible(bool(self.show_chain.value))))
         self.choice.on_update(on(lambda e: studio.choose(int(self.choice.value.split()[1]) - 1)))
 
@@ -114,6 +130,11 @@ class PlayerPanel:
             self.timeline.value = st.step
         if self.shown.value != st.shown:
             self.shown.value = st.shown
+        options = step_options(st)
+        set_options(self.focus, options)
+        want = options[0] if st.focus is None or st.focus + 1 >= len(options) else options[st.focus + 1]
+        if self.focus.value != want:
+            self.focus.value = want
         if n == 0:
             self.where.content = "No plan yet: press **Plan**."
         else:

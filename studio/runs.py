@@ -18,6 +18,7 @@ from gsc.world.sim import DT, TableWorld
 
 from studio import state as S
 from studio.executor_panel import RobotFactory, error_text, franka_backend
+from studio.failures import failure_of
 from studio.worker import Busy, Job
 
 if TYPE_CHECKING:
@@ -70,7 +71,7 @@ class Runs:
             except Busy as e:
                 st.notify(client, "Simulation refused", str(e), error=True)
                 return None
-            self.reports = []
+            self.reports, st.state.failure = [], None
             st.view.draw(plan.scene)
             st.status = "Simulating the chosen plan..."
             self.refresh()
@@ -122,6 +123,7 @@ class Runs:
                     st.state.start_scene = plan.scene
                     st.state.scene = result.scene
                     st.world.reset(result.scene)
+                st.state.failure = failure_of(plan, result.reports)
                 bad = result.first_failure
                 done = "stopped" if result.stopped else ("succeeded" if result.success else f"failed at step {bad.index + 1}: {bad.reason}")
                 st.status = f"{what} {done}."
@@ -146,8 +148,21 @@ class Runs:
                 return
             st.state.scene, st.state.start_scene = st.state.start_scene, None
             st.world.reset(st.state.scene)
-            self.reports = []
+            self.reports, st.state.failure = [], None
             st.refresh()
+
+    def show_failure(self, client=None) -> None:
+        """The failing step alone in the player (on the clean chain) and the camera on what went wrong."""
+        st = self.studio
+        with st.lock:
+            failure = st.state.failure
+            if failure is None:
+                return
+            st.set_focus(failure.index)
+            trace = st.state.trace
+            if trace is not None and trace.frames and not trace.live:
+                st.show_step(len(trace.frames) - 1)
+        st.camera.focus(failure.focus, client)
 
     # --- the robot ------------------------------------------------------------------------------
 
@@ -224,7 +239,7 @@ class Runs:
             except Busy as e:
                 st.notify(client, "Send refused", str(e), error=True)
                 return None
-            self.reports = []
+            self.reports, st.state.failure = [], None
             st.status = f"Running the plan on the robot at {self.robot_address}..."
             self.refresh()
             return job

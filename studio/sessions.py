@@ -69,7 +69,7 @@ def apply(state: S.StudioState, loaded: Loaded) -> None:
     state.scene, state.source, state.skeleton = s.scene, state.known.get(s.task), list(s.skeleton)
     state.goal = list(state.source.goal) if state.source is not None else []
     state.custom = state.source is None or tuple(s.skeleton) != tuple(state.source.steps)
-    state.start_scene = None
+    state.start_scene, state.focus, state.failure = None, None, None
     S.apply_params(state, loaded.params)
     if loaded.plan is not None:
         S.finish_plan(state, loaded.plan)

@@ -25,6 +25,7 @@ from gsc.world.skeleton import SkeletonError, Step, validate
 from gsc.world.tasks import HELDOUT, TASKS, Task
 
 from studio.chain import ChainSpec, parse_ranks
+from studio.failures import Failure
 
 
 @dataclass
@@ -34,6 +35,7 @@ class ConstraintEntry:
 
 
 _TRACES = itertools.count()
+SEED_LIMIT = 2**32  # seeds are 32-bit: an evaluation's trial seeds (gsc.eval.evaluate.trial_seed) are too
 
 
 @dataclass
@@ -65,6 +67,8 @@ class StudioState:
     shown: str = "1-4"  # ranks the player shows
     step: int = 0  # the player's sampler step
     start_scene: Scene | None = None  # the scene before the last simulation, to go back to
+    focus: int | None = None  # the one step of the chain the player draws (None: every step)
+    failure: Failure | None = None  # the step the last run failed at, drawn in the scene
 
     @property
     def task(self) -> str | None:
@@ -313,8 +317,8 @@ def set_link_gamma(state: StudioState, k: int, gamma: float) -> None:
 
 
 def set_sampler_seed(state: StudioState, seed: int) -> None:
-    if not (isinstance(seed, int) and 0 <= seed < 2**31):
-        raise PlanningError(f"the sampler seed must be a whole number in [0, 2^31), got {seed!r}")
+    if not (isinstance(seed, int) and 0 <= seed < SEED_LIMIT):
+        raise PlanningError(f"the sampler seed must be a whole number in [0, 2^32), got {seed!r}")
     state.sampler_seed = seed
 
 

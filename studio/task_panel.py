@@ -28,7 +28,7 @@ class TaskPanel:
         gui = studio.server.gui
         st = studio.state
         self.task = gui.add_dropdown("Task", tuple(st.known), initial_value=st.task or tuple(st.known)[0])
-        self.seed = gui.add_number("Scene seed", st.seed, min=0, max=2**31 - 1, step=1)
+        self.seed = gui.add_number("Scene seed", st.seed, min=0, max=S.SEED_LIMIT - 1, step=1)
         self.resample = gui.add_button("Resample scene")
         self.drag = gui.add_checkbox("Drag objects", True, hint="Translate in the table plane, turn about z; checked on release")
         self.description = gui.add_markdown("")

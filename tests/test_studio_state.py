@@ -388,3 +388,121 @@ def test_task_files_refuse_what_the_library_would(state, tmp_path):
         with pytest.raises(TaskError, match=message):
             task_files.read(bad, 0)
     assert dataclasses.replace(TASKS["hook_reach/1"]) == TASKS["hook_reach/1"]
+
+
+def test_the_player_draws_one_step_alone_and_the_best_candidate_solid():
+    task = TASKS["rearrangement_push/1"]
+    scene = sample_scene(task, 0)
+    spec = ChainSpec.of(scene, task.skeleton)
+    known = build(scene, task.skeleton, [0.5] * len(task.skeleton)).known
+    x = known.apply(torch.as_tensor(np.random.default_rng(1).uniform(-1, 1, (3, spec.layout.dim)), dtype=torch.float32)).numpy()
+    whole = chain_frame(spec, x)
+    last = len(task.skeleton) - 1  # the push
+    one = chain_frame(spec, x, link=last)
+    assert {k: len(v[0]) for k, v in one.ghosts.items()} == {"yellow_box": 3, "hook": 3}  # node K only, per candidate
+    assert np.allclose(one.ghosts["hook"][0], whole.ghosts["hook"][0].reshape(3, -1, 3)[:, -1])
+    assert len(one.markers.strokes) == 3 and not one.markers.grasp_pos and not one.markers.place_pos
+    assert one.link_colors.shape == whole.link_colors.shape  # the step keeps its colour
+    alpha = whole.ghosts["yellow_box"][3].reshape(3, -1)
+    assert np.all(alpha[0] == 1.0) and np.all(alpha[1:] < 0.5)  # the first shown is solid, the others faint
+    assert one.markers.hook_alpha == [1.0, pytest.approx(0.2), pytest.approx(0.2)]
+
+
+class _Planned:
+    """What failure_of reads of a plan: its start and its predicted states."""
+
+    def __init__(self, scene, skeleton):
+        self.scene, self.skeleton = scene, skeleton
+
+    def predicted_scene(self, k):
+        return self.scene
+
+
+def test_a_failed_step_names_what_it_hit_and_what_it_moved():
+    from gsc.execution.base import StepReport
+    from gsc.world.scene import Scene
+    from studio.failures import failure_of, named_objects, outline
+
+    task = TASKS["hook_reach/2"]
+    start = sample_scene(task, 0)
+    steps = task.steps
+    rack, blue = start.get("rack"), start.get("blue_box")
+    shoved = dataclasses.replace(rack, pose=dataclasses.replace(rack.pose, position=tuple(np.add(rack.pose.position, (0.08, 0.0, 0.0)))))
+    after = Scene(tuple(shoved if o.name == "rack" else o for o in start.objects), start.tool, start.joints, start.gripper, start.grasp)
+    contact = (0.5, 0.1, 0.16)
+    reports = [StepReport(0, steps[0], "succeeded", "", start),
+               StepReport(1, steps[1], "failed", "collided with rack during the approach", after, contact)]
+    f = failure_of(_Planned(start, steps), reports)
+    assert f.index == 1 and f.label == f"2. {steps[1]}" and f.named == ("rack",) and f.contact == contact
+    assert [m.name for m in f.moved] == ["rack"] and f.moved[0].distance == pytest.approx(0.08)
+    assert np.allclose(f.focus, contact) and "rack` moved 8.0 cm" in f.summary() and "collision at" in f.summary()
+    assert f.outlined == ("rack",) and f.before is start and f.after is after
+    assert sorted(named_objects("the hook came down on blue_box, rack during the approach", start)) == ["blue_box", "rack"]
+    assert named_objects("blue_box was disturbed (moved 6.0 cm, turned 2.0 deg)", start) == ("blue_box",)
+    quiet = [StepReport(0, steps[0], "failed", "grasp failed: the fingers closed on nothing", start)]
+    f = failure_of(_Planned(start, steps), quiet)
+    assert f.named == () and f.moved == () and f.outlined == ("hook",)  # nothing named: the step's own object
+    assert np.allclose(f.focus, start.get("hook").pose.position)
+    assert failure_of(_Planned(start, steps), reports[:1]) is None
+    edges = outline(blue, margin=0.0)
+    assert edges.shape == (12, 2, 3)
+    local = (edges.reshape(-1, 3) - blue.pose.p) @ blue.pose.matrix()[:3, :3]  # in the box's frame
+    assert np.allclose(local.min(0), np.divide(blue.size, -2), atol=1e-5) and np.allclose(local.max(0), np.divide(blue.size, 2), atol=1e-5)
+
+
+def test_the_camera_frames_the_work_left_of_the_panel():
+    from studio import camera as C
+
+    scene = sample_scene("hook_reach/2", 0)
+    points = C.work_points(scene)
+    for view in C.VIEWS:
+        for aspect, panel in ((1.6, 0.3), (1.36, 0.5), (2.0, 0.0)):
+            f = C.framing(points, view, aspect, panel)
+            forward, right, up = C._basis(np.subtract(f.position, f.look_at))
+            rel = points - np.asarray(f.position)
+            depth = rel @ forward
+            u, v = (rel @ right) / depth / math.tan(f.fov / 2) / aspect, (rel @ up) / depth / math.tan(f.fov / 2)
+            assert np.all(depth > 0) and np.all(np.abs(v) <= 1.0)  # in front of the camera, inside the height
+            assert np.all(u >= -1.0) and np.all(u <= 1.0 - 2 * panel + 1e-9)  # inside the canvas, left of the panel
+            assert max(np.abs(v).max(), (u.max() - u.min()) / (2 - 2 * panel)) > 0.85  # and filling it
+    top = C.framing(points, "Top")
+    assert top.position[2] > 1.0 and top.position[0] < top.look_at[0]  # from above, the robot at the bottom
+    with pytest.raises(KeyError, match="unknown view"):
+        C.framing(points, "Side")
+
+
+def test_an_evaluation_is_the_studio_task_and_planner_as_gsc_eval_takes_them(state, tmp_path):
+    from gsc.eval.evaluate import EvalError
+    from gsc.models.untrained import untrained_library
+    from studio import evaluate_panel as EP
+
+    assert EP.planner_settings(PlanParams()) == ("full", {})
+    S.apply_preset(state, "paper")
+    S.set_params(state, candidates=8)
+    assert EP.planner_settings(S.plan_params(state)) == ("paper", {"candidates": 8})
+    library = untrained_library()
+    config = EP.eval_config(state, 3, 7, tmp_path, library)
+    assert config.task == "hook_reach/1" and config.task_file is None and config.seed == 7 and config.trials == 3
+    assert dataclasses.replace(config.params(), trace=True) == S.plan_params(state)
+    assert config.best_of == 1 and config.models is None and config.precision == library.precision
+    S.add_goal(state, "on")  # an edited task is evaluated from a task file
+    config = EP.eval_config(state, 3, 7, tmp_path, library)
+    assert config.task_file and read_task(config.task_file).goal == tuple(state.goal)
+    assert config.task == task_files.default_name(state)
+    with pytest.raises(EvalError, match="1 worker"):
+        EP.eval_config(state, 3, 7, tmp_path, library, workers=2)
+    with pytest.raises(EvalError, match="trials"):
+        EP.eval_config(state, 0, 7, tmp_path, library)
+    ev = EP.Evaluation(config)
+    assert "no trial finished yet" in EP.progress_text(ev) and EP.failure_counts(ev) == {}
+    ev.records = {0: {"trial": 0, "seed": 11, "success": True, "failed_step": None, "failed_primitive": None, "reason": "",
+                      "planning_s": 1.0, "best_of_k_success": True, "prediction_error_cm": [], "predicted_goal": True},
+                  1: {"trial": 1, "seed": 12, "success": False, "failed_step": 2, "failed_primitive": "pull",
+                      "reason": "rack was moved (3.2 cm)", "planning_s": 2.0, "best_of_k_success": False,
+                      "prediction_error_cm": [1.0], "predicted_goal": False}}
+    assert "**1 / 2** succeeded: **50 %**" in EP.progress_text(ev) and "running: 2 of 3" in EP.progress_text(ev)
+    assert EP.failure_counts(ev) == {"step 2 pull: rack was moved (# cm)": 1}
+    assert EP.trial_label(0, ev.records[0]) == "#1 ✓ (seed 11)"
+    assert EP.trial_label(1, ev.records[1]) == "#2 ✗ step 2 pull: rack was moved (3.2 cm)"
+    image = EP.failure_chart(EP.failure_counts(ev), 2)
+    assert image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8 and (image < 200).any()

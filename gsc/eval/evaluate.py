@@ -170,7 +170,9 @@ def prediction_errors(plan, reports) -> list[float]:
     return errors
 
 
-def run_trial(job: tuple[EvalConfig, int]) -> dict:
+def run_trial(job: tuple[EvalConfig, int], library: SkillLibrary | None = None) -> dict:
+    """One trial. `library`: the skill models to plan with, for a caller that holds them already (the
+    studio, running trials in its own process); by default the config's, loaded once per process."""
     config, i = job
     task = config.task_spec()
     seed = trial_seed(config.seed, i)
@@ -186,7 +188,7 @@ def run_trial(job: tuple[EvalConfig, int]) -> dict:
                           failed_step=None, failed_primitive=None,
                           reason="" if result.success else ("goal not met: " + ", ".join(result.goal_failures) if result.goal_failures else "no step sequence found"))
             return record
-        library = task_library(config, task)
+        library = library or task_library(config, task)
         generator = torch.Generator().manual_seed(seed)
         if config.closed_loop:
             return {**record, **_closed_loop_trial(config, task, scene, world, library, generator, seed, start)}
