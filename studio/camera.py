@@ -66,13 +66,15 @@ def _basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return forward, right, np.cross(right, forward)
 
 
-def framing(points: np.ndarray, view: str = "Frame", aspect: float = ASPECT, panel: float = PANEL) -> Framing:
+def framing(points: np.ndarray, view: str = "Frame", aspect: float = ASPECT, panel: float = PANEL,
+            arm: bool | None = None) -> Framing:
     """The nearest camera, from the view's direction, that shows `points` (and the arm, for a view that
-    shows it) in the canvas left of the panel (a `panel` share of its width), centred there."""
+    shows it unless `arm` says otherwise) in the canvas left of the panel (a `panel` share of its width),
+    centred there."""
     if view not in VIEWS:
         raise KeyError(f"unknown view {view!r} (known: {', '.join(VIEWS)})")
-    direction, arm, fov = VIEWS[view]
-    if arm:
+    direction, with_arm, fov = VIEWS[view]
+    if with_arm if arm is None else arm:
         points = np.vstack([points, ARM_TOP])
     forward, right, up = _basis(np.asarray(direction, dtype=float))
     centre = (points.min(0) + points.max(0)) / 2
@@ -105,14 +107,6 @@ def canvas(camera) -> tuple[float, float]:
     if w <= 0 or h <= 0:
         return ASPECT, PANEL
     return w / h, min(PANEL_PX / w, 0.6)
-
-
-def look_at(camera, target, distance: float = 0.9, view: str = "Frame") -> None:
-    """Point a browser's camera at `target` from the view's direction, `distance` away."""
-    d = np.asarray(VIEWS[view][0], dtype=float)
-    target = np.asarray(target, dtype=float)
-    camera.position = tuple(target + d / np.linalg.norm(d) * distance)
-    camera.look_at = tuple(target)  # after the position: a new position alone moves the point looked at with it
 
 
 def apply(camera, f: Framing) -> None:
@@ -150,9 +144,10 @@ class CameraBar:
             with client.atomic():
                 apply(client.camera, framing(points, view, aspect, panel))
 
-    def focus(self, target, client=None) -> None:
-        """Look closely at `target` (a failure) in the browser that asked, or in every browser."""
+    def focus(self, points: np.ndarray, client=None) -> None:
+        """Frame `points` (what went wrong) from the usual direction in the browser that asked, or in every browser."""
         clients = [client] if client is not None else list(self.studio.server.get_clients().values())
         for c in clients:
+            aspect, panel = canvas(c.camera)
             with c.atomic():
-                look_at(c.camera, target)
+                apply(c.camera, framing(points, "Frame", aspect, panel, arm=False))

@@ -291,7 +291,7 @@ class EvaluatePanel:
         self.chart = gui.add_image(failure_chart({}, 0), label="Failures by step and cause", format="png", visible=False)
         self._parent = gui.add_folder("Trials (open one to replay it)")
         self._folder = None
-        self._listed: list[int] = []  # the trials with a button, of the run `_listing`
+        self.buttons: dict[int, object] = {}  # trial -> its button, of the run `_listing`
         self._listing: int | None = None
         self._chart_key: tuple | None = None
 
@@ -327,9 +327,9 @@ class EvaluatePanel:
         gui = self.studio.server.gui
         if self._listing != ev.serial:
             self._folder = new_folder(gui, self._parent, self._folder)
-            self._listed, self._listing = [], ev.serial
+            self.buttons, self._listing = {}, ev.serial
         with self._folder:
-            for i in ev.order[len(self._listed):]:
+            for i in ev.order[len(self.buttons):]:
                 button = gui.add_button(trial_label(i, ev.records[i]), color="green" if ev.records[i]["success"] else "red")
                 button.on_click(self.studio.quiet.wrap(lambda e, i=i: self.studio.evaluator.open_trial(i, e.client)))
-                self._listed.append(i)
+                self.buttons[i] = button

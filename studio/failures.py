@@ -86,6 +86,14 @@ class Failure:
                 return self.after.get(name).pose.p
         return np.array([0.5, 0.0, 0.0])  # the middle of the workspace
 
+    def region(self, margin: float = 0.12) -> np.ndarray:
+        """Corners of a box around what went wrong (the collision, where the named and moved objects were and
+        ended), grown by `margin`: what the camera frames."""
+        points = [self.focus] + [np.asarray(p) for m in self.moved for p in (m.start, m.end)]
+        points += [self.after.get(n).pose.p for n in self.outlined if n in self.after.names]
+        low, high = np.min(points, axis=0) - margin, np.max(points, axis=0) + margin
+        return np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (max(low[2], 0.0), high[2])])
+
     def summary(self) -> str:
         """The failure in a few lines of markdown."""
         lines = [f"**✗ Step {self.label}** failed: {self.reason}"]

@@ -162,7 +162,7 @@ class Runs:
             trace = st.state.trace
             if trace is not None and trace.frames and not trace.live:
                 st.show_step(len(trace.frames) - 1)
-        st.camera.focus(failure.focus, client)
+        st.camera.focus(failure.region(), client)
 
     # --- the robot ------------------------------------------------------------------------------
 

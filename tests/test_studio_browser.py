@@ -1,8 +1,14 @@
 """The studio in headless Chromium (software WebGL): the end-to-end flow a person goes through, presets
-and a task file made and opened again, several browsers on one state, and a browser that leaves mid-plan."""
+and a task file made and opened again, several browsers on one state, a browser that leaves mid-plan,
+an evaluation that outlives its browser and opens a trial, a failed simulation marked in the scene, the
+view buttons, and a glTF file downloaded and read back."""
 
+import io
 import os
+import re
 import time
+
+import numpy as np
 
 import pytest
 import viser
@@ -164,3 +170,92 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, 
     b.get_by_text("Plan ready").first.wait_for(timeout=60_000)
     assert s.state.plan is not None and len(s.state.trace.frames) == 11
     b.close()
+
+
+def test_an_evaluation_outlives_its_browser_shows_its_rate_and_opens_a_trial(studio, browser, page):
+    s = studio
+    assert s.jobs.wait(60)
+    quick(s)
+    b = B.open_studio(browser, url(s), viewport=B.SMALL)
+    b.get_by_role("tab", name="Evaluate").click()
+    b.get_by_label("Trials").first.fill("4")
+    B.wait_for(lambda: int(s.evaluate_panel.trials.value) == 4, 30, "the trial count")
+    b.get_by_role("button", name="Evaluate", exact=True).click()
+    B.wait_for(lambda: s.evaluator.current is not None, 60, "the evaluation to start")
+    b.close()  # the browser that started it leaves: the run goes on, on the server
+    ev = s.evaluator.current
+    assert ev.finished.wait(300) and ev.status == "done" and ev.done == 4, ev.error
+    assert ev.config.preset == "paper" and ev.config.plan == {"candidates": 8}
+    page.get_by_role("tab", name="Evaluate").click()  # another browser sees the whole run
+    page.get_by_text(f"{ev.succeeded} / 4").first.wait_for(timeout=60_000)
+    page.get_by_text("done: 4 trials").first.wait_for(timeout=60_000)
+    assert s.evaluate_panel.chart.visible
+    first = ev.order[0]
+    page.get_by_role("button", name=re.compile(rf"^#{first + 1} ")).click()  # open a trial: planned again, then simulated
+    record = ev.records[first]
+    B.wait_for(lambda: s.state.sampler_seed == record["seed"] and s.jobs.busy is None and s.status.startswith("Simulation "),
+               180, "the trial to be planned again and simulated")
+    assert np.allclose(s.state.plan.scores, record["scores"], atol=1e-5)
+
+
+def red_pixels(png: bytes) -> int:
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    return int(((rgb[..., 0] > 180) & (rgb[..., 1] < 90) & (rgb[..., 2] < 90)).sum())
+
+
+def test_a_failed_simulation_is_marked_in_the_scene(studio, page):
+    s = studio
+    assert s.jobs.wait(60)
+    quick(s)
+    page.get_by_role("tab", name="Task").click()
+    B.choose(page, "Task", "hook_reach/1")
+    B.wait_for(lambda: s.state.task == "hook_reach/1" and s.state.plan is None, 60, "the task")
+    page.get_by_role("button", name="Plan").click()
+    B.wait_for(lambda: s.state.plan is not None and s.jobs.busy is None, 60, "the plan")
+    page.get_by_role("tab", name="Run").click()
+    page.get_by_role("button", name="Simulate").click()
+    B.wait_for(lambda: s.jobs.busy is None and s.runs.reports and s.status.startswith("Simulation "), 120, "the simulation")
+    failure = s.state.failure  # the untrained networks' plan fails
+    assert failure is not None and s.failure_view.drawn is failure
+    page.get_by_text(f"Step {failure.label}").first.wait_for(timeout=30_000)
+    page.get_by_role("button", name="Show the failing step").click()
+    B.wait_for(lambda: s.state.focus == failure.index, 30, "the player to jump to the failing step")
+    B.dismiss_notifications(page)
+    page.wait_for_timeout(2000)
+    shown = red_pixels(B.canvas_png(page))
+    s.failure_view._root.visible = False
+    page.wait_for_timeout(2000)
+    hidden = red_pixels(B.canvas_png(page))
+    s.failure_view._root.visible = True
+    assert shown > hidden + 100, (shown, hidden)  # the red outline is drawn in the browser
+
+
+def test_the_view_buttons_move_the_browsers_camera(studio, page):
+    from studio.camera import VIEWS
+
+    s = studio
+    (client,) = s.server.get_clients().values()
+
+    def looks_along(view: str) -> bool:
+        seen = np.subtract(client.camera.position, client.camera.look_at)
+        return np.allclose(seen / np.linalg.norm(seen), np.divide(VIEWS[view][0], np.linalg.norm(VIEWS[view][0])), atol=0.02)
+
+    for view in ("Top", "Front", "Frame"):
+        page.get_by_role("button", name=view, exact=True).click()
+        B.wait_for(lambda: looks_along(view), 30, f"the {view} view")  # as the browser reports its camera
+
+
+def test_a_glb_is_downloaded_and_read_back(studio, page, tmp_path):
+    from gsc.export import read_poses
+
+    s = studio
+    page.get_by_role("tab", name="Sessions").click()
+    with page.expect_download(timeout=60_000) as download:
+        page.get_by_role("button", name="Export the scene (glTF)").click()
+    path = tmp_path / "scene.glb"
+    download.value.save_as(path)
+    poses = read_poses(path)
+    for o in s.state.scene.objects:
+        assert poses[f"scene/{o.name}"].distance(o.pose)[0] < 1e-5

@@ -4,6 +4,7 @@ handle values set from Python (which runs their callbacks), untrained networks."
 import dataclasses
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -575,3 +576,96 @@ def test_opens_on_a_task_from_a_file_with_a_preset(tmp_path):
     finally:
         s.close()
         server.stop()
+
+
+def wait_until(predicate, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_evaluate_runs_trials_in_the_background_and_opens_one_to_replay(studio):
+    s = fresh(studio)
+    p = s.evaluate_panel
+    p.trials.value, p.seed.value = 3, 0
+    click(p.run)
+    ev = s.evaluator.current
+    assert ev is not None and not p.stop.disabled and p.run.disabled
+    assert plan_now(s) is not None  # the studio plans beside the evaluation
+    assert ev.finished.wait(300) and ev.status == "done" and ev.done == 3, ev.error
+    assert p.progress.value == 100.0 and f"/ 3** succeeded" in p.status.content and "done: 3 trials" in p.status.content
+    assert p.chart.visible and set(p.buttons) == {0, 1, 2} and p.run.disabled is False
+    assert ev.config.task == "hook_reach/1" and ev.config.plan["candidates"] == 4  # the studio's settings
+    i = next(iter(p.buttons))
+    record = ev.records[i]
+    click(p.buttons[i])  # plans the trial again from its seed, then simulates it
+    wait_until(lambda: s.jobs.busy is None and s.status.startswith("Simulation "))
+    assert s.state.seed == s.state.sampler_seed == record["seed"] and s.state.task == "hook_reach/1"
+    assert np.allclose(s.state.plan.scores, record["scores"], atol=1e-5)  # the trial's own plan came out again
+    failed = next((r for r in s.runs.reports if r.status == "failed"), None)
+    assert (failed is None) == record["success"] and (failed is None or failed.index + 1 == record["failed_step"])
+    p.trials.value = 50
+    click(p.run)
+    ev = s.evaluator.current
+    wait_until(lambda: ev.done >= 1)
+    click(p.stop)
+    assert ev.finished.wait(120) and ev.status == "cancelled" and 1 <= ev.done < 50
+    assert "cancelled after" in p.status.content and len(p.buttons) == ev.done
+    p.trials.value = 0  # the box refuses what the config would
+    click(p.run)
+    assert s.evaluator.current is ev and "trials must be" in errors(s)[-1]
+
+
+class FailingExecutor(FakeExecutor):
+    """The second step collides with the rack and shoves it 6 cm."""
+
+    def run(self, scene, skeleton, actions, progress=None, stop=None):
+        rack = scene.get("rack")
+        moved = dataclasses.replace(rack, pose=dataclasses.replace(rack.pose, position=tuple(np.add(rack.pose.position, (0.06, 0, 0)))))
+        after = dataclasses.replace(scene, objects=tuple(moved if o.name == "rack" else o for o in scene.objects))
+        result = ExecutionResult(success=False, scene=after)
+        for report in (StepReport(0, skeleton[0], "succeeded", "", scene),
+                       StepReport(1, skeleton[1], "failed", "collided with rack during the approach", after, (0.55, 0.1, 0.17))):
+            result.reports.append(report), progress(report)
+        return result
+
+
+def test_a_failed_simulation_is_marked_in_the_scene_and_the_player_jumps_to_it(studio):
+    s = fresh(studio, "hook_reach/2", candidates=2, steps=4)
+    plan_now(s)
+    s.runs.executor_factory = lambda on_frame: FailingExecutor()
+    assert s.failure_panel.show.disabled and s.failure_view.drawn is None
+    click(s.executor_panel.simulate)
+    assert s.jobs.wait(30)
+    f = s.state.failure
+    assert f is not None and f.index == 1 and f.named == ("rack",) and [m.name for m in f.moved] == ["rack"]
+    assert s.failure_view.drawn is f and not s.failure_panel.show.disabled and "rack` moved 6.0 cm" in s.failure_panel.text.content
+    assert s.player.focus.options[2].endswith("✗")
+    click(s.failure_panel.show)
+    assert s.state.focus == 1 and s.player.focus.value == s.player.focus.options[2]
+    assert s.state.step == len(s.state.trace.frames) - 1  # on the clean chain
+    s.player.focus.value = "all steps"
+    assert s.state.focus is None
+    click(s.executor_panel.back)
+    assert s.state.failure is None and s.failure_view.drawn is None and s.failure_panel.show.disabled
+
+
+def test_the_scene_and_the_plan_export_to_gltf(studio):
+    from gsc.export import read_poses
+
+    s = fresh(studio)
+    s.sessions_panel.name.value = "gltf"
+    click(s.sessions_panel.glb_plan)
+    assert "Plan first" in errors(s)[-1]
+    click(s.sessions_panel.glb_scene)
+    poses = read_poses(s.sessions_root / "gltf" / "scene.glb")
+    assert all(poses[f"scene/{o.name}"].distance(o.pose)[0] < 1e-5 for o in s.state.scene.objects)
+    plan = plan_now(s)
+    click(s.sessions_panel.glb_plan)
+    poses = read_poses(s.sessions_root / "gltf" / "plan.glb")
+    chosen = S.chosen(s.state)
+    for k in range(len(plan.skeleton) + 1):
+        predicted = chosen.predicted_scene(k)
+        for o in predicted.objects:
+            assert poses[f"state_{k}/{o.name}"].distance(o.pose)[0] < 1e-4, (k, o.name)
