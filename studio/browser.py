@@ -58,10 +58,16 @@ def open_studio(browser, url: str, timeout_s: float = 120.0, viewport=VIEWPORT):
 
 
 def dismiss_notifications(page) -> None:
-    """Close the notifications (viser warns about software WebGL) so they do not cover the scene."""
-    for button in page.locator(".mantine-Notification-closeButton").all():
-        with contextlib.suppress(Exception):
-            button.click(timeout=2000)
+    """Close the notifications (viser warns about software WebGL) so they do not cover the scene; a few
+    rounds, since one can arrive while the others close."""
+    for _ in range(3):
+        buttons = page.locator(".mantine-Notification-closeButton").all()
+        if not buttons:
+            return
+        for button in buttons:
+            with contextlib.suppress(Exception):
+                button.click(timeout=5000)
+        page.wait_for_timeout(600)
 
 
 def choose(page, label: str, option: str) -> None:

@@ -37,6 +37,7 @@ VIEWS = {
     "Front": ((1.0, 0.0, 0.35), True, FOV),  # facing the robot across the table
     "Robot": ((-0.55, 0.5, 1.25), False, math.radians(40.0)),  # behind the robot, over its left shoulder
 }
+ANGLES = {**VIEWS, "Failure": ((0.45, -0.4, 1.0), False, FOV)}  # and steeply from above onto a failure, over what stands around it
 
 
 @dataclass(frozen=True)
@@ -71,9 +72,9 @@ def framing(points: np.ndarray, view: str = "Frame", aspect: float = ASPECT, pan
     """The nearest camera, from the view's direction, that shows `points` (and the arm, for a view that
     shows it unless `arm` says otherwise) in the canvas left of the panel (a `panel` share of its width),
     centred there."""
-    if view not in VIEWS:
-        raise KeyError(f"unknown view {view!r} (known: {', '.join(VIEWS)})")
-    direction, with_arm, fov = VIEWS[view]
+    if view not in ANGLES:
+        raise KeyError(f"unknown view {view!r} (known: {', '.join(ANGLES)})")
+    direction, with_arm, fov = ANGLES[view]
     if with_arm if arm is None else arm:
         points = np.vstack([points, ARM_TOP])
     forward, right, up = _basis(np.asarray(direction, dtype=float))
@@ -145,9 +146,9 @@ class CameraBar:
                 apply(client.camera, framing(points, view, aspect, panel))
 
     def focus(self, points: np.ndarray, client=None) -> None:
-        """Frame `points` (what went wrong) from the usual direction in the browser that asked, or in every browser."""
+        """Frame `points` (what went wrong) from above in the browser that asked, or in every browser."""
         clients = [client] if client is not None else list(self.studio.server.get_clients().values())
         for c in clients:
             aspect, panel = canvas(c.camera)
             with c.atomic():
-                apply(c.camera, framing(points, "Frame", aspect, panel, arm=False))
+                apply(c.camera, framing(points, "Failure", aspect, panel))

@@ -174,7 +174,7 @@ def candidate_opacities(count: int) -> np.ndarray:
 
 def chain_frame(spec: ChainSpec, x: np.ndarray, markers: bool = True, link: int | None = None) -> ChainFrame:
     """The drawable chain of the shown candidates' denoised chains x (C, D), in the order given; with
-    `link` (a 0-based step) only that step: the states it leads to, its paths and its action's marker."""
+    `link` (a 0-based step) only that step: where it leaves what it moves, its paths and its action's marker."""
     C, K = x.shape[0], spec.num_links
     states = spec.states(x)
     pos, wxyz = object_poses(states, spec.symmetry)  # (C, K + 1, n, 3), (C, K + 1, n, 4)
@@ -184,7 +184,11 @@ def chain_frame(spec: ChainSpec, x: np.ndarray, markers: bool = True, link: int 
     segments, seg_colors = [], []
     for j, o in enumerate(spec.scene.objects):
         row = 2 + j
-        nodes = [k for k in range(1, K + 1) if row in spec.moved[k] and (link is None or k == link + 1)]
+        if link is None:
+            nodes = [k for k in range(1, K + 1) if row in spec.moved[k]]
+        else:  # the step alone: only what it moves, where it leaves it
+            step = spec.skeleton[link]
+            nodes = [link + 1] if o.name in {step.args[i] for i in PRIMITIVES[step.primitive].moves} else []
         if not nodes:
             continue
         idx = np.array(nodes)

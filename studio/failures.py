@@ -86,13 +86,10 @@ class Failure:
                 return self.after.get(name).pose.p
         return np.array([0.5, 0.0, 0.0])  # the middle of the workspace
 
-    def region(self, margin: float = 0.12) -> np.ndarray:
-        """Corners of a box around what went wrong (the collision, where the named and moved objects were and
-        ended), grown by `margin`: what the camera frames."""
-        points = [self.focus] + [np.asarray(p) for m in self.moved for p in (m.start, m.end)]
-        points += [self.after.get(n).pose.p for n in self.outlined if n in self.after.names]
-        low, high = np.min(points, axis=0) - margin, np.max(points, axis=0) + margin
-        return np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (max(low[2], 0.0), high[2])])
+    def region(self, half: float = 0.22) -> np.ndarray:
+        """Corners of a box `half` either side of the focus (on the table): what the camera frames."""
+        low, high = self.focus - half, self.focus + half
+        return np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (0.0, max(high[2], 0.1))])
 
     def summary(self) -> str:
         """The failure in a few lines of markdown."""

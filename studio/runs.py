@@ -2,7 +2,7 @@
 
 `Runs` belongs to a `Studio` and does for the Run tab what the studio does for the others: its
 methods take the studio's lock, start background jobs (one at a time, through the studio's `Jobs`)
-and redraw. Both backends are `gsc.execution` executors; the simulation runs in a world of its own,
+and redraw. Both backends are `gsc.execution` executors; each simulation runs in a fresh world of its own,
 so the studio's world (the scene being edited) is only touched once the run is over.
 """
 
@@ -43,10 +43,13 @@ class Runs:
         self.sim_speed = 1.0  # x real time; 0: as fast as the simulation runs
 
     def sim_executor(self, on_frame):
+        """A simulation in a fresh world, as an evaluation's trial runs: what ran in a PyBullet world
+        before changes the details of what runs next, so a plan replays its trial's outcome exactly."""
         from gsc.execution.sim import SimExecutor
 
-        if self._sim_world is None:
-            self._sim_world = TableWorld()
+        if self._sim_world is not None:
+            self._sim_world.close()
+        self._sim_world = TableWorld()
         return SimExecutor(world=self._sim_world, on_frame=on_frame, frame_every=8)
 
     def refresh(self) -> None:
