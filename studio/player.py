@@ -82,7 +82,7 @@ class PlayerPanel:
         self.shown.on_update(on(lambda e: studio.set_shown(self.shown.value, e.client)))
         self.focus.on_update(on(lambda e: studio.set_focus(focus_of(self.focus.value))))
         self.show_chain.on_update(on(lambda e: studio.chain_view.set_visible(bool(self.show_chain.value))))
-        self.choice.on_update(on(lambda e: studio.choose(int(self.choice.value.split()[1]) - 1)))
+        self.choice.on_update(on(lambda e: studio.choose(int(self.choice.value.split()[1]) - 1, e.client)))
 
     # --- playback ---------------------------------------------------------------------------------
 

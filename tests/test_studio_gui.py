@@ -594,7 +594,7 @@ def test_evaluate_runs_trials_in_the_background_and_opens_one_to_replay(studio):
     assert ev is not None and not p.stop.disabled and p.run.disabled
     assert plan_now(s) is not None  # the studio plans beside the evaluation
     assert ev.finished.wait(300) and ev.status == "done" and ev.done == 3, ev.error
-    assert p.progress.value == 100.0 and f"/ 3** succeeded" in p.status.content and "done: 3 trials" in p.status.content
+    assert p.progress.value == 100.0 and "/ 3** succeeded" in p.status.content and "done: 3 trials" in p.status.content
     assert p.chart.visible and set(p.buttons) == {0, 1, 2} and p.run.disabled is False
     assert ev.config.task == "hook_reach/1" and ev.config.plan["candidates"] == 4  # the studio's settings
     i = next(iter(p.buttons))

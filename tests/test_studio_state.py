@@ -506,3 +506,15 @@ def test_an_evaluation_is_the_studio_task_and_planner_as_gsc_eval_takes_them(sta
     assert EP.trial_label(1, ev.records[1]) == "#2 ✗ step 2 pull: rack was moved (3.2 cm)"
     image = EP.failure_chart(EP.failure_counts(ev), 2)
     assert image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8 and (image < 200).any()
+
+
+def test_a_session_brings_back_a_task_from_a_file_and_its_edited_goal(state, tmp_path):
+    path = task_files.save(state, "custom/reach", tmp_path, "The box pulled in.")
+    task, scene = task_files.read(path, state.seed)
+    S.select_task(state, task, state.seed, scene)
+    S.set_goal(state, 0, "inworkspace", ("yellow_box",))
+    saved = sessions_io.save(state, "from_file", tmp_path)
+    fresh = S.new_state(TASKS["hook_reach/2"], 1, sample_scene("hook_reach/2", 1))  # a studio that never saw the file
+    sessions_io.apply(fresh, sessions_io.read(saved))
+    assert fresh.task == "custom/reach" and fresh.source == task and fresh.known["custom/reach"] == task
+    assert fresh.goal == ["inworkspace(yellow_box)"] and fresh.scene == state.scene

@@ -26,7 +26,7 @@ from gsc.world import predicates as P
 from gsc.world.oracle import solve
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene
-from gsc.world.sim import TableWorld, moved
+from gsc.world.sim import TableWorld
 from gsc.world.skeleton import SkeletonError, validate
 from gsc.world.skill_scenes import VARIANTS, sample_skill_scene
 from gsc.world.layout import SamplingError
@@ -52,7 +52,7 @@ def scene_stays_put(world: TableWorld, scene: Scene) -> bool:
     after = world.read()
     return all(
         d <= SETTLE_TOLERANCE[0] and a <= SETTLE_TOLERANCE[1]
-        for d, a in (moved(o.pose, after.get(o.name).pose) for o in scene.objects)
+        for d, a in (o.pose.distance(after.get(o.name).pose) for o in scene.objects)
     )
 
 
@@ -92,7 +92,11 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 bar.update()
             solved = 0
             for seed in range(config.oracle_seeds):
-                scene = sample_scene(task, seed)
+                try:
+                    scene = sample_scene(task, seed)
+                except SamplingError:  # no scene to solve: counts as unsolved (valid_scenes says why)
+                    bar.update()
+                    continue
                 start = time.perf_counter()
                 result = solve(scene, task.skeleton, task.goal, world, np.random.default_rng([config.seed, seed]))
                 seconds += time.perf_counter() - start
@@ -101,7 +105,7 @@ def run_check(config: CheckConfig = CheckConfig(), progress: bool = True) -> dic
                 bar.update()
             report["tasks"][name] = {"valid_scenes": valid / config.seeds, "oracle_success": solved / config.oracle_seeds}
     bar.close()
-    report["primitives_per_second"] = executions / seconds
+    report["primitives_per_second"] = executions / seconds if seconds else None
     report["config"] = {"seeds": config.seeds, "oracle_seeds": config.oracle_seeds, "seed": config.seed, "tasks": list(tasks),
                         "task_files": list(config.task_files), "primitives": config.primitives}
     return report
