@@ -35,7 +35,7 @@ VIEWS = {
     "Frame": ((1.0, -0.9, 0.85), True, FOV),  # in front of the robot, to its right, above
     "Top": ((-0.2, 0.0, 1.0), False, math.radians(28.0)),  # from above, the robot at the bottom of the view
     "Front": ((1.0, 0.0, 0.35), True, FOV),  # facing the robot across the table
-    "Robot": ((-0.55, 0.5, 1.25), False, math.radians(40.0)),  # behind the robot, over its left shoulder
+    "Robot view": ((-0.55, 0.5, 1.25), False, math.radians(40.0)),  # behind the robot, over its left shoulder
 }
 ANGLES = {**VIEWS, "Failure": ((0.45, -0.4, 1.0), False, FOV)}  # and steeply from above onto a failure, over what stands around it
 

@@ -211,7 +211,17 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, 
     b.close()
 
 
-def test_an_evaluation_outlives_its_browser_shows_its_rate_and_opens_a_trial(studio, browser, page):
+@pytest.fixture(scope="module")
+def bench_page(studio, browser):
+    """A page of its own for the workbench tests (the first browser's is closed by the test before them)."""
+    p = B.open_studio(browser, url(studio), viewport=B.SMALL)
+    yield p
+    if not p.is_closed():
+        p.close()
+
+
+def test_an_evaluation_outlives_its_browser_shows_its_rate_and_opens_a_trial(studio, browser, bench_page):
+    page = bench_page
     s = studio
     assert s.jobs.wait(60)
     quick(s)
@@ -244,8 +254,8 @@ def red_pixels(png: bytes) -> int:
     return int(((rgb[..., 0] > 180) & (rgb[..., 1] < 90) & (rgb[..., 2] < 90)).sum())
 
 
-def test_a_failed_simulation_is_marked_in_the_scene(studio, page):
-    s = studio
+def test_a_failed_simulation_is_marked_in_the_scene(studio, bench_page):
+    s, page = studio, bench_page
     assert s.jobs.wait(60)
     quick(s)
     page.get_by_role("tab", name="Task").click()
@@ -271,25 +281,25 @@ def test_a_failed_simulation_is_marked_in_the_scene(studio, page):
     assert shown > hidden + 100, (shown, hidden)  # the red outline is drawn in the browser
 
 
-def test_the_view_buttons_move_the_browsers_camera(studio, page):
+def test_the_view_buttons_move_the_browsers_camera(studio, bench_page):
     from studio.camera import VIEWS
 
-    s = studio
-    (client,) = s.server.get_clients().values()
+    s, page = studio, bench_page
 
-    def looks_along(view: str) -> bool:
-        seen = np.subtract(client.camera.position, client.camera.look_at)
-        return np.allclose(seen / np.linalg.norm(seen), np.divide(VIEWS[view][0], np.linalg.norm(VIEWS[view][0])), atol=0.02)
+    def looks_along(view: str) -> bool:  # some browser's camera, as it reports it (another one may be open)
+        want = np.divide(VIEWS[view][0], np.linalg.norm(VIEWS[view][0]))
+        seen = [np.subtract(c.camera.position, c.camera.look_at) for c in s.server.get_clients().values()]
+        return any(np.allclose(v / np.linalg.norm(v), want, atol=0.02) for v in seen)
 
-    for view in ("Top", "Front", "Frame"):
+    for view in ("Top", "Front", "Robot view", "Frame"):
         page.get_by_role("button", name=view, exact=True).click()
         B.wait_for(lambda: looks_along(view), 30, f"the {view} view")  # as the browser reports its camera
 
 
-def test_a_glb_is_downloaded_and_read_back(studio, page, tmp_path):
+def test_a_glb_is_downloaded_and_read_back(studio, bench_page, tmp_path):
     from gsc.export import read_poses
 
-    s = studio
+    s, page = studio, bench_page
     page.get_by_role("tab", name="Sessions").click()
     with page.expect_download(timeout=60_000) as download:
         page.get_by_role("button", name="Export the scene (glTF)").click()
