@@ -2,7 +2,7 @@
 
 `Runs` belongs to a `Studio` and does for the Run tab what the studio does for the others: its
 methods take the studio's lock, start background jobs (one at a time, through the studio's `Jobs`)
-and redraw. Both backends are `gsc.execution` executors; the simulation runs in a world of its own,
+and redraw. Both backends are `gsc.execution` executors; each simulation runs in a fresh world of its own,
 so the studio's world (the scene being edited) is only touched once the run is over. Who may act
 on the Run tab is `studio.control`'s rule: the browser that armed the robot, until its run ends.
 """
@@ -20,6 +20,7 @@ from gsc.world.sim import DT, TableWorld
 from studio import state as S
 from studio.control import ARMED, NOT_YOURS, Control
 from studio.executor_panel import RobotFactory, error_text, franka_backend
+from studio.failures import failure_of
 from studio.worker import Busy, Job
 
 if TYPE_CHECKING:
@@ -47,10 +48,13 @@ class Runs:
         studio.server.on_client_disconnect(self.browser_left)
 
     def sim_executor(self, on_frame):
+        """A simulation in a fresh world, as an evaluation's trial runs: what ran in a PyBullet world
+        before changes the details of what runs next, so a plan replays its trial's outcome exactly."""
         from gsc.execution.sim import SimExecutor
 
-        if self._sim_world is None:
-            self._sim_world = TableWorld()
+        if self._sim_world is not None:
+            self._sim_world.close()
+        self._sim_world = TableWorld()
         return SimExecutor(world=self._sim_world, on_frame=on_frame, frame_every=8)
 
     def refresh(self) -> None:
@@ -106,7 +110,7 @@ class Runs:
             except Busy as e:
                 st.notify(client, "Simulation refused", str(e), error=True)
                 return None
-            self.reports = []
+            self.reports, st.state.failure = [], None
             st.view.draw(plan.scene)
             st.status = "Simulating the chosen plan..."
             self.refresh()
@@ -160,6 +164,7 @@ class Runs:
                     st.state.start_scene = plan.scene
                     st.state.scene = result.scene
                     st.world.reset(result.scene)
+                st.state.failure = failure_of(plan, result.reports)
                 bad = result.first_failure
                 done = "stopped" if result.stopped else ("succeeded" if result.success else f"failed at step {bad.index + 1}: {bad.reason}")
                 st.status = f"{what} {done}."
@@ -184,8 +189,21 @@ class Runs:
                 return
             st.state.scene, st.state.start_scene = st.state.start_scene, None
             st.world.reset(st.state.scene)
-            self.reports = []
+            self.reports, st.state.failure = [], None
             st.refresh()
+
+    def show_failure(self, client=None) -> None:
+        """The failing step alone in the player (on the clean chain) and the camera on what went wrong."""
+        st = self.studio
+        with st.lock:
+            failure = st.state.failure
+            if failure is None:
+                return
+            st.set_focus(failure.index)
+            trace = st.state.trace
+            if trace is not None and trace.frames and not trace.live:
+                st.show_step(len(trace.frames) - 1)
+        st.camera.focus(failure.region(), client)
 
     # --- the robot ------------------------------------------------------------------------------
 
@@ -278,7 +296,7 @@ class Runs:
             except Busy as e:
                 st.notify(client, "Send refused", str(e), error=True)
                 return None
-            self.reports = []
+            self.reports, st.state.failure = [], None
             st.status = f"Running the plan on the robot at {self.robot_address}..."
             self.refresh()
             return job

@@ -102,6 +102,7 @@ class Record:
     """What happened while a script ran: the contacts of the robot and its load, by phase."""
 
     contacts: dict[str, set[str]] = field(default_factory=dict)  # phase -> names touched
+    points: dict[str, dict[str, tuple[float, float, float]]] = field(default_factory=dict)  # phase -> name -> first contact (world)
     grasped: str | None = None  # what the last grasp command caught
     grasp_failure: str | None = None
     missed: list[tuple[str, float]] = field(default_factory=list)  # (phase, tool error in m) of moves that fell short
@@ -109,3 +110,7 @@ class Record:
 
     def touched(self, phase: str) -> set[str]:
         return self.contacts.get(phase, set())
+
+    def point(self, phase: str, name: str) -> tuple[float, float, float] | None:
+        """Where the robot or its load first touched `name` in `phase` (on `name`'s surface), if it did."""
+        return self.points.get(phase, {}).get(name)

@@ -232,13 +232,16 @@ class TableWorld:
 
     def _note_contacts(self, record: Record, phase: str) -> None:
         touched = record.contacts.setdefault(phase, set())
+        points = record.points.setdefault(phase, {})
         movers = [self.robot.body] + ([self.body(self._held)] if self._held else [])
         for body in movers:
             for c in pb.getContactPoints(bodyA=body, physicsClientId=self.c):
                 other = c[2]
                 if other in movers or other == self.table:
                     continue
-                touched.add(self.name_of(other))
+                name = self.name_of(other)
+                touched.add(name)
+                points.setdefault(name, tuple(float(v) for v in c[6]))
 
     # --- running a motion script -----------------------------------------------------------------
 
