@@ -14,7 +14,7 @@ import numpy as np
 from gsc.world import footprint as F
 from gsc.world import objects as O
 from gsc.world import predicates as P
-from gsc.world.motion import APPROACH, RETREAT, Gripper, Move, MotionScript, Record
+from gsc.world.motion import APPROACH, GRASP_EPSILON, RETREAT, Gripper, Move, MotionScript, Record
 from gsc.world.panda import MAX_WIDTH, canonical_gripper_yaw
 from gsc.world.poses import Pose, heading, top_down
 from gsc.world.primitives.base import Primitive, at_height, travel
@@ -34,6 +34,22 @@ def width_across_fingers(size, yaw: float) -> float:
     """A box's width between the fingers when the gripper is turned by `yaw` relative to it (at 0
     they close along the box's y axis)."""
     return abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
+
+
+def grasp_command(kind: str, size, yaw: float) -> Gripper:
+    """The grasp a pick at `yaw` (relative to the object) commands: the width of the part between the
+    fingers (within the open hand) and the tolerances of holding it. The hook's handle and head are
+    cylinders of `HOOK_RADIUS`. A squeezed box turns towards the side its width across the fingers
+    decreases to (not always the side nearer to across: the red box at 50 degrees turns to its 5.5 cm),
+    but fingers that grip may stop it part-way: from its narrower side to its width across the fingers
+    at that yaw, it is the box held."""
+    if kind == "hook":
+        return Gripper("grasp", 2 * O.HOOK_RADIUS)
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    side = size[1] if s * size[1] <= c * size[0] else size[0]  # where |c| sy + |s| sx falls to: yaw 0 or pi/2
+    width = min(max(side, 0.0), MAX_WIDTH)
+    narrowest, widest = min(size[0], size[1], width), min(max(width_across_fingers(size, yaw), width), MAX_WIDTH)
+    return Gripper("grasp", width, width - narrowest + GRASP_EPSILON, widest - width + GRASP_EPSILON)
 
 
 def box_grasp_fits(size, yaw: float, at=(0.0, 0.0)) -> bool:
@@ -115,12 +131,12 @@ class Pick(Primitive):
     def compile(self, scene: Scene, args, physical: np.ndarray) -> MotionScript:
         grasp = self.grasp_pose(scene, args[0], physical)
         above = at_height(grasp, O.LIFT_Z)
-        width = width_across_fingers(scene.get(args[0]).size, physical[3])
+        o = scene.get(args[0])
         cmds = [
             Gripper("open", MAX_WIDTH),
             *travel(scene, above),
             Move(grasp, APPROACH),
-            Gripper("grasp", width),
+            grasp_command(o.kind, o.size, physical[3]),
             Move(above, RETREAT),
         ]
         return MotionScript(self.name, tuple(args), tuple(cmds))
