@@ -84,3 +84,13 @@ def test_a_plan_of_every_task_is_motions_a_franka_can_make(shipped, world, task_
             (g,) = [c for c in out.script.commands if isinstance(c, Gripper) and c.action == "grasp"]
             o = scene.get(step.args[0])
             assert g.width in ((2 * O.HOOK_RADIUS,) if o.kind == "hook" else o.size[:2]), (step, g.width)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_shipped_session_runs_to_the_end_on_franky_sim(sim, name):
+    """`gsc execute --backend franka` against franky-sim: connected, dry-run from the robot's pose, every
+    step sent and judged; the hook's grasp included."""
+    lines = []
+    config = ExecuteConfig(str(SESSIONS / name), "franka", host=sim.host, yes=True, speed=1.0)
+    assert run_execute(config, echo=lines.append) == 0, lines
+    assert lines[-1] == "done: every step succeeded"
