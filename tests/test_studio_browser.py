@@ -1,9 +1,10 @@
 """The studio in headless Chromium (software WebGL): the end-to-end flow a person goes through, presets
 and a task file made and opened again, several browsers on one state, a browser that leaves mid-plan,
 an evaluation that outlives its browser and opens a trial, a failed simulation marked in the scene, the
-view buttons, and a glTF file downloaded and read back; and behind its token: a browser without it gets
-nothing, and of two browsers with it the one that arms the robot (franky-sim) is the only one that can
-send, while the other can still stop the run."""
+view buttons, a glTF file downloaded and read back, and a shipped hook session sent to the robot
+(franky-sim) and run to the end; and behind its token: a browser without it gets nothing, and of two
+browsers with it the one that arms the robot is the only one that can send, while the other can still
+stop the run."""
 
 import contextlib
 import dataclasses
@@ -11,7 +12,9 @@ import io
 import logging
 import os
 import re
+import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -308,6 +311,43 @@ def test_a_glb_is_downloaded_and_read_back(studio, bench_page, tmp_path):
     poses = read_poses(path)
     for o in s.state.scene.objects:
         assert poses[f"scene/{o.name}"].distance(o.pose)[0] < 1e-5
+
+
+def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio, browser):
+    pytest.importorskip("franky")
+    pytest.importorskip("franky_sim")
+    from gsc.execution.simserver import FrankySim
+
+    s, name = studio, "hook_reach-1_seed0"
+    assert s.jobs.wait(60)
+    shutil.copytree(Path(__file__).resolve().parents[1] / "sessions" / name, s.sessions_root / name)
+    page = B.open_studio(browser, url(s), viewport=B.SMALL)
+    try:
+        page.get_by_role("tab", name="Sessions").click()
+        page.get_by_role("button", name="Refresh the list").click()
+        B.wait_for(lambda: name in s.sessions_panel.sessions.options, 60, "the session to be listed")
+        s.sessions_panel.sessions.value = name  # (viser's dropdown is not a native select)
+        page.get_by_role("button", name="Load session").click()
+        B.wait_for(lambda: s.status == f"Loaded session {name}.", 60, "the session to load")
+        with FrankySim() as sim:
+            page.get_by_role("tab", name="Run").click()
+            page.get_by_text("Robot", exact=True).first.click()  # unfold the Robot folder
+            B.text_box(page, "Robot address").fill(sim.host)
+            B.wait_for(lambda: s.executor_panel.address.value == sim.host, 60, "the address to arrive")
+            page.get_by_role("button", name="Connect").click()
+            B.wait_for(lambda: s.runs.robot is not None, 60, "the robot to connect")
+            page.get_by_label("Armed").check()
+            B.wait_for(lambda: s.runs.control.held, 60, "the robot to be armed")
+            s.runs.set_value("robot_speed", 1.0)
+            page.get_by_role("button", name="Send to robot").click()
+            page.get_by_role("button", name="Confirm: move the robot").click()
+            B.wait_for(lambda: s.status.startswith("Robot run "), 300, "the robot run to end")
+            assert s.status == "Robot run succeeded.", s.log
+            assert [r.status for r in s.runs.reports if r.status != "running"] == ["succeeded"] * 4
+            s.runs.robot.disconnect()
+    finally:
+        s.runs.robot, s.runs.robot_armed = None, False
+        page.close()
 
 
 def test_a_browser_without_the_token_gets_no_panel_and_no_scene(gated, browser, caplog):
