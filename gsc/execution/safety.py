@@ -25,7 +25,7 @@ import numpy as np
 from gsc.execution.base import SafetyRefusal
 from gsc.perception.calibration import read_pose
 from gsc.world.motion import Gripper, Move, MotionScript
-from gsc.world.poses import Pose, up_vector
+from gsc.world.poses import Pose, top_down, up_vector
 from gsc.world.primitives import PRIMITIVES, Outcome, PrimitiveError
 from gsc.world.robot import MAX_WIDTH
 from gsc.world.scene import Scene, SceneError
@@ -36,6 +36,9 @@ SCHEMA = 1
 # The tool point of the simulated Panda (`panda_grasptarget` in pybullet_data's panda.urdf): the hand
 # sits on the flange turned by -pi/4 about z, and the tool point is 0.105 m beyond it along z.
 FLANGE_TO_TOOL = Pose.make((0.0, 0.0, 0.105), (math.cos(-math.pi / 8), 0.0, 0.0, math.sin(-math.pi / 8)))
+# Where the tool goes before the overhead camera takes an image (world frame, pointing down): pulled back
+# over the base and raised, so the arm stands outside the camera's view of the table (docs/robot.md).
+PERCEPTION_POSE = Pose.make((0.15, 0.0, 0.55), top_down(0.0))
 
 
 @dataclass(frozen=True)
@@ -83,11 +86,13 @@ class Workspace:
 
 @dataclass(frozen=True)
 class RobotCalibration:
-    """`world_to_base` maps world coordinates to robot-base coordinates: p_base = world_to_base * p_world."""
+    """`world_to_base` maps world coordinates to robot-base coordinates: p_base = world_to_base * p_world.
+    `perception_pose` is the tool pose (world frame) the arm is moved to before the camera looks."""
 
     world_to_base: Pose = field(default_factory=Pose)
     flange_to_tool: Pose = FLANGE_TO_TOOL
     workspace: Workspace = field(default_factory=Workspace)
+    perception_pose: Pose = PERCEPTION_POSE
 
     def to_base(self, pose: Pose) -> Pose:
         return self.world_to_base * pose
@@ -103,6 +108,7 @@ class RobotCalibration:
             "flange_to_tool": self.flange_to_tool.to_json(),
             "workspace": {"low": list(w.low), "high": list(w.high), "min_z": w.min_z, "max_reach": w.max_reach,
                           "min_radius": w.min_radius, "max_tilt_deg": w.max_tilt_deg},
+            "perception_pose": self.perception_pose.to_json(),
         }
 
     @staticmethod
@@ -111,7 +117,7 @@ class RobotCalibration:
             raise ValueError(f"{where}: expected a JSON object")
         if data.get("schema", SCHEMA) != SCHEMA:
             raise ValueError(f"{where}: schema {data.get('schema')!r} is not supported (this code reads {SCHEMA})")
-        unknown = set(data) - {"schema", "world_to_base", "flange_to_tool", "workspace", "comment"}
+        unknown = set(data) - {"schema", "world_to_base", "flange_to_tool", "workspace", "perception_pose", "comment"}
         if unknown:
             raise ValueError(f"{where}: unknown fields {sorted(unknown)}")
         ws = data.get("workspace", {})
@@ -121,11 +127,14 @@ class RobotCalibration:
             workspace = Workspace(**{k: (tuple(float(x) for x in v) if isinstance(v, list) else float(v)) for k, v in ws.items()})
             base = read_pose(data.get("world_to_base", Pose().to_json()), f"{where}.world_to_base")
             tool = read_pose(data.get("flange_to_tool", FLANGE_TO_TOOL.to_json()), f"{where}.flange_to_tool")
+            look = read_pose(data.get("perception_pose", PERCEPTION_POSE.to_json()), f"{where}.perception_pose")
         except (TypeError, ValueError) as e:
             raise ValueError(f"{where}: {e}") from None
         if any(len(v) != 3 for v in (workspace.low, workspace.high)) or not np.all(np.array(workspace.low) < np.array(workspace.high)):
             raise ValueError(f"{where}.workspace: low and high must be three numbers each with low < high")
-        return RobotCalibration(base, tool, workspace)
+        if (problem := workspace.problem(look, base)) is not None:
+            raise ValueError(f"{where}.perception_pose: {problem}")
+        return RobotCalibration(base, tool, workspace, look)
 
     @staticmethod
     def load(path: str | Path) -> "RobotCalibration":

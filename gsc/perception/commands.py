@@ -4,7 +4,7 @@
 
 `--image` also takes `opencv:N` or `realsense` to grab a frame from a camera. With `--expect` or
 `--session` the named objects (or the session's) must all be seen: the exit status is 1 and the
-missing ones are named when they are not.
+missing ones are named when they are not; so is an object whose support (table or rack) cannot be told.
 """
 
 from __future__ import annotations
@@ -56,13 +56,17 @@ def run_perceive(config: PerceiveConfig, echo=print) -> int:
         echo(f"{name:>11}: tag {s.tag}, x {x:+.3f} y {y:+.3f} z {z:.3f} m, yaw {s.pose.yaw:+.3f} rad, on the {s.support}")
     for name, why in report["missing"].items():
         echo(f"{name:>11}: NOT SEEN ({why})")
+    for name, why in obs.ambiguous.items():
+        echo(f"{name:>11}: SUPPORT UNKNOWN ({why})")
+    for name, how in obs.assumed.items():
+        echo(f"{name:>11}: assumed: {how}")
     for problem in obs.problems:
         echo(f"warning: {problem}")
     if obs.unknown:
         echo(f"tags not in the tag map: {obs.unknown}")
     if not config.json:
         echo(text)
-    return 1 if obs.missing else 0
+    return 1 if obs.missing or obs.ambiguous else 0
 
 
 def _perceive(args: argparse.Namespace) -> int:

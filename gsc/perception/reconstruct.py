@@ -4,9 +4,11 @@ For each tag of the tag map found in the image, the object under it rests uprigh
 or on the rack's top plate, so the height of the tag is known from the object's size; the
 corners' rays are met with that horizontal plane (far steadier than a tag's own depth), which
 gives the tag's position and its yaw; the tag's pose in its object then gives the object's.
-Which support it stands on is the one whose height is nearest the tag's own PnP pose (the rack
-top is 16 cm up, the PnP depth good to a few centimetres). An object held by the robot is taken
-from the robot (tool pose times the grasp), not from the camera.
+A box is put on a support only on evidence: a rack seen in the image that it lies on (then the
+nearer of rack top and table by the tag's PnP height), the PnP height within SUPPORT_TOL of exactly
+one support (the rack top is 16 cm up), or else the expected scene's support, which `assumed`
+records. Without any of these it is `ambiguous`, named with why, and never guessed. An object held
+by the robot is taken from the robot (tool pose times the grasp), not from the camera.
 
 Expected objects (those of the scene the caller believes in) that are not seen are reported by
 name, with why: outside the camera's view, hidden under the rack, or a tag not visible
@@ -28,6 +30,9 @@ from gsc.world.poses import Pose, from_yaw, wrap_angle
 from gsc.world.scene import Scene, SceneObject, make_object
 
 HEIGHT_WARNING = 0.05  # m between the tag's PnP height and the support's: probably stacked or tipped
+# m: a tag's PnP height this close to a support's tells which it stands on. Under half the rack's 16 cm
+# height, so no tag fits both; wide enough for a real 4 cm tag's depth error (synthetic images: under 0.5 cm).
+SUPPORT_TOL = 0.06
 RACK_MARGIN = 0.01  # a box's centre this far inside the rack's top plate counts as on it
 
 
@@ -36,9 +41,12 @@ class PerceptionError(RuntimeError):
 
 
 class MissingObjects(PerceptionError):
-    def __init__(self, missing: dict[str, str]):
-        super().__init__("not seen: " + "; ".join(f"{name} ({why})" for name, why in missing.items()))
-        self.missing = missing
+    """Expected objects not seen, and objects seen whose support cannot be told (`ambiguous`), each with why."""
+
+    def __init__(self, missing: dict[str, str], ambiguous: dict[str, str] | None = None):
+        parts = [("not seen", missing), ("support unknown", ambiguous or {})]
+        super().__init__("; ".join(f"{label}: " + "; ".join(f"{n} ({why})" for n, why in d.items()) for label, d in parts if d))
+        self.missing, self.ambiguous = missing, ambiguous or {}
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,8 @@ class Observation:
     not_seen: list[str] = field(default_factory=list)  # tag-map objects absent from the image
     unknown: list[int] = field(default_factory=list)  # tag ids the map does not know
     problems: list[str] = field(default_factory=list)
+    ambiguous: dict[str, str] = field(default_factory=dict)  # objects seen whose support cannot be told -> why
+    assumed: dict[str, str] = field(default_factory=dict)  # objects placed on a support the image does not show -> how
 
     def to_json(self) -> dict:
         return {
@@ -65,6 +75,7 @@ class Observation:
             "seen": {n: {"tag": s.tag, "x": s.pose.position[0], "y": s.pose.position[1], "z": s.pose.position[2],
                          "yaw": s.pose.yaw, "support": s.support, "height_error": s.height_error} for n, s in self.seen.items()},
             "missing": self.missing, "not_seen": self.not_seen, "unknown_tags": self.unknown, "problems": self.problems,
+            "ambiguous": self.ambiguous, "assumed": self.assumed,
         }
 
 
@@ -106,6 +117,11 @@ def observe(image: np.ndarray, camera: CameraCalibration, tags: TagMap | None = 
         return known.get(spec.object) or make_object(spec.object, Pose())
 
     seen: dict[str, Sighting] = {}
+    ambiguous: dict[str, str] = {}
+    assumed: dict[str, str] = {}
+    # racks a box might stand on without the rack itself in sight: the expected scene's, else the tag map's
+    racks = [o.name for o in expected.objects if o.kind == "rack"] if expected is not None else \
+        [t.object for t in tags.tags.values() if template(t).kind == "rack"]
     # the rack first: boxes may stand on it
     specs = sorted((tags.tags[i] for i in found), key=lambda s: template(s).kind != "rack")
     for spec in specs:
@@ -113,18 +129,15 @@ def observe(image: np.ndarray, camera: CameraCalibration, tags: TagMap | None = 
             continue
         obj, det = template(spec), found[spec.id]
         measured_z = pnp_pose(camera, det, spec.size).position[2]
-        supports = [("table", 0.0)]
-        if obj.kind == "box":
-            supports += [(n, s.pose.position[2]) for n, s in seen.items() if template(tags.for_object(n)).kind == "rack"]
-        best = None
-        for support, z in supports:
-            pose = _locate(camera, det, spec, obj, z)
-            if support != "table" and not _on_rack(pose, seen[support].pose):
-                continue
-            err = measured_z - (z + O.bottom_offset(obj.kind, obj.size) + spec.offset.position[2])
-            if best is None or abs(err) < abs(best[2]):
-                best = (support, pose, err)
-        support, pose, err = best
+        seen_racks = {n: s.pose for n, s in seen.items() if n in racks} if obj.kind == "box" else {}
+        unseen = [r for r in racks if r not in seen] if obj.kind == "box" else []
+        choice = _support(camera, det, spec, obj, measured_z, seen_racks, unseen, known.get(spec.object))
+        if isinstance(choice, str):
+            ambiguous[spec.object] = choice
+            continue
+        support, pose, err, note = choice
+        if note:
+            assumed[spec.object] = note
         if abs(err) > HEIGHT_WARNING:
             problems.append(f"{spec.object}: its tag is {err * 100:+.0f} cm off the height of resting on the {support} (stacked or tipped?)")
         seen[spec.object] = Sighting(spec.id, pose, support, float(err), det.corners)
@@ -132,11 +145,46 @@ def observe(image: np.ndarray, camera: CameraCalibration, tags: TagMap | None = 
     missing = {}
     if expected is not None:
         for o in expected.objects:
-            if o.name not in seen and o.name != held:
+            if o.name not in seen and o.name != held and o.name not in ambiguous:
                 missing[o.name] = _why_unseen(camera, tags, o, expected, seen)
     scene = _scene(tags, seen, expected, template, missing)
-    not_seen = [t.object for t in tags.tags.values() if t.object not in seen and t.object != held]
-    return Observation(scene, seen, missing, not_seen, unknown, problems)
+    not_seen = [t.object for t in tags.tags.values() if t.object not in seen and t.object != held and t.object not in ambiguous]
+    return Observation(scene, seen, missing, not_seen, unknown, problems, ambiguous, assumed)
+
+
+def _support(camera: CameraCalibration, det: TagDetection, spec: TagSpec, obj: SceneObject, measured_z: float,
+             seen_racks: dict[str, Pose], unseen_racks: list[str], believed: SceneObject | None):
+    """(support, pose, height error, note) for one sighting, or why its support cannot be told (a str).
+
+    Evidence, in this order: a rack seen in this image that the object lies on (the nearer of its top
+    and the table by PnP height); no rack that could be hidden (the table); the tag's PnP height within
+    SUPPORT_TOL of exactly one support height; the expected scene's support (noted as assumed)."""
+    def at(support, z):
+        return support, _locate(camera, det, spec, obj, z), measured_z - _tag_z(spec, obj, z)
+
+    options = [at("table", 0.0)]
+    on_seen = [c for c in (at(n, rack.position[2]) for n, rack in seen_racks.items()) if _on_rack(c[1], seen_racks[c[0]])]
+    if on_seen or not unseen_racks:
+        best = min(options + on_seen, key=lambda c: abs(c[2]))
+        return (*best, "")
+    rack_top = O.RACK_SIZE[2]
+    rack = unseen_racks[0] if len(unseen_racks) == 1 else "a rack"
+    options.append(at(rack, rack_top))
+    fits = [c for c in options if abs(c[2]) <= SUPPORT_TOL]
+    if len(fits) == 1:
+        note = f"on {rack} by its tag's depth ({rack} not seen)" if fits[0][0] != "table" else ""
+        return (*fits[0], note)
+    if believed is not None:
+        z = believed.pose.position[2] - O.bottom_offset(obj.kind, obj.size)
+        c = min(options, key=lambda c: abs(c[1].position[2] - O.bottom_offset(obj.kind, obj.size) - z))
+        return (*c, f"its support ({c[0]}) is taken from the expected scene: {rack} is not seen and the tag's "
+                    f"depth ({measured_z:.3f} m) does not tell the table from it")
+    return (f"it may stand on the table or on {rack}, which is not seen: its tag's depth ({measured_z:.3f} m) is "
+            f"{options[0][2] * 100:+.0f} cm off the table's height and {options[1][2] * 100:+.0f} cm off the rack's")
+
+
+def _tag_z(spec: TagSpec, obj: SceneObject, support_z: float) -> float:
+    return support_z + O.bottom_offset(obj.kind, obj.size) + spec.offset.position[2]
 
 
 def _why_unseen(camera: CameraCalibration, tags: TagMap, o: SceneObject, expected: Scene, seen: dict[str, Sighting]) -> str:
@@ -180,10 +228,13 @@ def perceive(image: np.ndarray, camera: CameraCalibration, tags: TagMap | None =
              *, keep_missing: bool = False) -> Scene:
     """The scene in the image. With `expected`, its robot state and held object carry over and every
     expected object must be seen (MissingObjects names those that are not), unless `keep_missing`
-    leaves them where `expected` has them."""
-    obs = observe(image, camera, tags, expected)
-    if obs.missing and not keep_missing:
-        raise MissingObjects(obs.missing)
+    leaves them where `expected` has them. An object whose support cannot be told always raises."""
+    return _checked(observe(image, camera, tags, expected), keep_missing)
+
+
+def _checked(obs: Observation, keep_missing: bool) -> Scene:
+    if obs.ambiguous or (obs.missing and not keep_missing):
+        raise MissingObjects({} if keep_missing else obs.missing, obs.ambiguous)
     return obs.scene
 
 
@@ -200,10 +251,7 @@ class Perceiver:
         return self.last
 
     def __call__(self, expected: Scene | None = None) -> Scene:
-        obs = self.observe(expected)
-        if obs.missing and not self.keep_missing:
-            raise MissingObjects(obs.missing)
-        return obs.scene
+        return _checked(self.observe(expected), self.keep_missing)
 
 
 PerceiveFn = Callable[[Scene], Scene]

@@ -21,8 +21,8 @@ import pybullet_data
 from gsc.perception.calibration import FAMILIES, CameraCalibration, TagMap
 from gsc.world import objects as O
 from gsc.world.poses import Pose, to_pybullet
-from gsc.world.robot import ARM, FINGERS
-from gsc.world.scene import Scene
+from gsc.world.robot import ARM, FINGERS, Panda
+from gsc.world.scene import HOME_JOINTS, Scene
 
 MARGIN_CELLS = 1  # white cells around the tag's black border
 
@@ -73,7 +73,8 @@ class SyntheticCamera:
         self._textures: dict[int, int] = {}
         self._bodies: list[int] = []
         self._table = self._body(O.parts("table", O.TABLE_SIZE), O.COLORS["table"], Pose.make(O.TABLE_CENTER))
-        self._robot = pb.loadURDF("franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=self.c)
+        self._panda = Panda(self.c)
+        self._robot = self._panda.body
 
     def close(self) -> None:
         if pb.isConnected(self.c):
@@ -129,7 +130,7 @@ class SyntheticCamera:
         pb.changeVisualShape(body, -1, textureUniqueId=self._texture(tag_id), physicsClientId=self.c)
         return body
 
-    def _build(self, scene: Scene, hide_tags) -> None:
+    def _build(self, scene: Scene, hide_tags, arm_at: Pose | None) -> None:
         for b in self._bodies:
             pb.removeBody(b, physicsClientId=self.c)
         self._bodies = []
@@ -138,7 +139,11 @@ class SyntheticCamera:
             spec = self.tags.for_object(o.name)
             if spec is not None and o.name not in hide_tags:
                 self._bodies.append(self._tag(spec.id, spec.size, o.pose * spec.offset))
-        if scene.joints is not None:
+        if arm_at is not None:  # the joints the PyBullet Panda's IK gives for this tool pose, from home
+            pb.resetBasePositionAndOrientation(self._robot, [0, 0, 0], [0, 0, 0, 1], physicsClientId=self.c)
+            self._panda.reset(HOME_JOINTS, scene.gripper)
+            self._panda.solve(arm_at)
+        elif scene.joints is not None:
             for i, q in zip(ARM, scene.joints):
                 pb.resetJointState(self._robot, i, q, physicsClientId=self.c)
             for f in FINGERS:
@@ -149,9 +154,10 @@ class SyntheticCamera:
 
     # --- rendering --------------------------------------------------------------------------------
 
-    def render(self, scene: Scene, hide_tags=()) -> np.ndarray:
-        """The camera's image of `scene` (BGR, uint8), with the tags of `hide_tags` objects left off."""
-        self._build(scene, set(hide_tags))
+    def render(self, scene: Scene, hide_tags=(), *, arm_at: Pose | None = None) -> np.ndarray:
+        """The camera's image of `scene` (BGR, uint8), with the tags of `hide_tags` objects left off. The arm
+        is drawn at the scene's joints, or with its tool at `arm_at` (e.g. the perception pose) when given."""
+        self._build(scene, set(hide_tags), arm_at)
         cam, s = self.camera, self.supersample
         W, H = cam.width * s, cam.height * s
         K = cam.K.copy()
