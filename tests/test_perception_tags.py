@@ -170,3 +170,50 @@ def test_sources_and_the_command_line(camera, tmp_path):
     back = Scene.from_json(report["scene"])
     assert errors(truth, back)["red_box"][0] < POSITION_TOL and list(report["missing"]) == ["hook"]
     assert run_perceive(PerceiveConfig(str(path), expect=("red_box",)), echo=lines.append) == 0
+
+
+def on_rack_scene() -> Scene:
+    """Two boxes standing on the rack, a third on the table."""
+    rack = at("rack", 0.55, -0.15, 0.1)
+    on = [rack.pose * Pose.make((dx, dy, 0.0)) for dx, dy in ((-0.04, -0.08), (-0.03, 0.04))]
+    return Scene((
+        rack,
+        at("cyan_box", on[0].position[0], on[0].position[1], 0.4, rack.pose.position[2]),
+        at("red_box", on[1].position[0], on[1].position[1], -0.2, rack.pose.position[2]),
+        at("yellow_box", 0.35, 0.2, 0.3),
+    ), joints=None)
+
+
+def test_boxes_on_a_rack_the_camera_cannot_see_stand_on_it_by_their_tags_depth(camera):
+    truth = on_rack_scene()
+    image = camera.render(truth, hide_tags=("rack",))
+    for expected in (truth, None):
+        obs = observe(image, CAMERA, TAGS, expected)
+        assert "rack" not in obs.seen and obs.ambiguous == {}
+        for name in ("cyan_box", "red_box"):
+            assert obs.seen[name].support == "rack" and "depth" in obs.assumed[name]
+            assert np.linalg.norm(obs.scene.get(name).pose.p - truth.get(name).pose.p) < POSITION_TOL
+        assert obs.seen["yellow_box"].support == "table" and "yellow_box" not in obs.assumed
+    assert list(obs.missing) == [] and "rack" in obs.not_seen
+    with pytest.raises(MissingObjects, match="rack"):  # expected, the rack itself is still missing
+        perceive(image, CAMERA, TAGS, truth)
+
+
+def test_a_box_whose_support_the_image_cannot_show_is_ambiguous_unless_the_expected_scene_says(camera):
+    """The yellow box stands on the red box, 8 cm up: its tag's depth fits neither the table nor the top
+    of the rack, whose own tag is hidden. Nothing guesses: it is ambiguous, or placed as expected and noted."""
+    rack = at("rack", 0.6, -0.2, 0.0)
+    red = at("red_box", 0.4, 0.15, 0.0)
+    stacked = at("yellow_box", 0.4, 0.15, 0.2, support_z=0.08)
+    truth = Scene((rack, red, stacked), joints=None)
+    image = camera.render(truth, hide_tags=("rack",))
+    obs = observe(image, CAMERA, TAGS)
+    assert list(obs.ambiguous) == ["yellow_box"] and "does not show what it stands on" in obs.ambiguous["yellow_box"]
+    assert "yellow_box" not in obs.seen and not obs.scene.has("yellow_box")  # (the red box's tag is under it)
+    with pytest.raises(MissingObjects, match="yellow_box") as info:
+        perceive(image, CAMERA, TAGS)
+    assert list(info.value.ambiguous) == ["yellow_box"]
+    believed = truth.with_pose("yellow_box", at("yellow_box", 0.4, 0.15, 0.2, support_z=0.16).pose)  # on a rack, as it were
+    obs = observe(image, CAMERA, TAGS, believed)
+    assert obs.ambiguous == {} and "expected scene" in obs.assumed["yellow_box"]
+    assert obs.seen["yellow_box"].support == "rack" and abs(obs.scene.get("yellow_box").pose.position[2] - believed.get("yellow_box").pose.position[2]) < 1e-9

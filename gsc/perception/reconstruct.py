@@ -156,31 +156,30 @@ def _support(camera: CameraCalibration, det: TagDetection, spec: TagSpec, obj: S
              seen_racks: dict[str, Pose], unseen_racks: list[str], believed: SceneObject | None):
     """(support, pose, height error, note) for one sighting, or why its support cannot be told (a str).
 
-    Evidence, in this order: a rack seen in this image that the object lies on (the nearer of its top
-    and the table by PnP height); no rack that could be hidden (the table); the tag's PnP height within
-    SUPPORT_TOL of exactly one support height; the expected scene's support (noted as assumed)."""
+    The candidates: the table, each rack seen in this image that the object would lie on, and (height
+    only, its place unknown) a rack that may be out of sight. One whose height the tag's PnP height
+    matches within SUPPORT_TOL is taken; failing that, the expected scene's support, noted as assumed."""
     def at(support, z):
         return support, _locate(camera, det, spec, obj, z), measured_z - _tag_z(spec, obj, z)
 
     options = [at("table", 0.0)]
-    on_seen = [c for c in (at(n, rack.position[2]) for n, rack in seen_racks.items()) if _on_rack(c[1], seen_racks[c[0]])]
-    if on_seen or not unseen_racks:
-        best = min(options + on_seen, key=lambda c: abs(c[2]))
-        return (*best, "")
-    rack_top = O.RACK_SIZE[2]
-    rack = unseen_racks[0] if len(unseen_racks) == 1 else "a rack"
-    options.append(at(rack, rack_top))
-    fits = [c for c in options if abs(c[2]) <= SUPPORT_TOL]
-    if len(fits) == 1:
-        note = f"on {rack} by its tag's depth ({rack} not seen)" if fits[0][0] != "table" else ""
-        return (*fits[0], note)
+    if obj.kind != "box":  # the hook and the rack only ever stand on the table
+        return (*options[0], "")
+    options += [c for c in (at(n, rack.position[2]) for n, rack in seen_racks.items()) if _on_rack(c[1], seen_racks[c[0]])]
+    hidden = unseen_racks[0] if len(unseen_racks) == 1 else "a rack"
+    if unseen_racks:
+        options.append(at(hidden, O.RACK_SIZE[2]))
+    fits = sorted((c for c in options if abs(c[2]) <= SUPPORT_TOL), key=lambda c: abs(c[2]))
+    if fits:
+        hidden_rack = fits[0][0] not in seen_racks and fits[0][0] != "table"
+        return (*fits[0], f"on {hidden} by its tag's depth ({hidden} not seen)" if hidden_rack else "")
+    heights = ", ".join(f"{c[2] * 100:+.0f} cm off resting on {c[0]}" for c in options)
     if believed is not None:
         z = believed.pose.position[2] - O.bottom_offset(obj.kind, obj.size)
         c = min(options, key=lambda c: abs(c[1].position[2] - O.bottom_offset(obj.kind, obj.size) - z))
-        return (*c, f"its support ({c[0]}) is taken from the expected scene: {rack} is not seen and the tag's "
-                    f"depth ({measured_z:.3f} m) does not tell the table from it")
-    return (f"it may stand on the table or on {rack}, which is not seen: its tag's depth ({measured_z:.3f} m) is "
-            f"{options[0][2] * 100:+.0f} cm off the table's height and {options[1][2] * 100:+.0f} cm off the rack's")
+        return (*c, f"its support ({c[0]}) is taken from the expected scene: the image does not show it "
+                    f"(its tag's depth {measured_z:.3f} m is {heights})")
+    return f"the image does not show what it stands on: its tag's depth {measured_z:.3f} m is {heights}"
 
 
 def _tag_z(spec: TagSpec, obj: SceneObject, support_z: float) -> float:
