@@ -10,6 +10,8 @@ checked before anything is asked; then a confirmation (type `yes`, or `--yes`) a
 for this one run. Ctrl-C stops the robot. With `--camera` the scene is perceived before the run
 (the session's scene is only what is expected to be seen) and again after every step, so the
 report holds the world as it is; the re-planning loop (gsc.planning.closed_loop) takes those scenes.
+On a Franka the arm first moves to the calibration's perception pose, out of the camera's view, and
+the plan is dry-run again from what is seen there; it returns there to look after every step.
 """
 
 from __future__ import annotations
@@ -22,7 +24,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from gsc.execution.base import ExecutionError, ExecutionResult, StepReport
+
+if TYPE_CHECKING:
+    from gsc.world.scene import Scene
 
 DEFAULT_CALIBRATION = str(Path(__file__).resolve().parents[2] / "assets" / "calibration" / "robot_identity.json")
 MARK = {"running": "...", "succeeded": "ok", "failed": "FAILED", "stopped": "STOPPED"}
@@ -81,7 +88,7 @@ def run_execute(config: ExecuteConfig, echo: Callable[[str], None] = print, conf
     try:
         perceiver = _perceiver(config)
         scene = session.scene
-        if perceiver is not None:
+        if perceiver is not None and config.backend == "sim":  # a robot looks from its perception pose (below)
             scene = perceiver(session.scene)
             _drift(echo, session.scene, scene)
         if config.backend == "sim":
@@ -131,8 +138,17 @@ def _drift(echo, planned, seen) -> None:
 def _on_franka(config: ExecuteConfig, scene, skeleton, actions, progress, perceiver, echo, confirm) -> ExecutionResult | None:
     from gsc.execution.franka import FrankaExecutor
 
+    looked: list[Scene] = []
+
+    def perceive(expected: Scene) -> Scene:
+        seen = perceiver(expected)
+        if not looked:  # the first look, before the run: what moved since the plan was made
+            looked.append(seen)
+            _drift(echo, expected, seen)
+        return seen
+
     ex = FrankaExecutor(config.host, config.calib, config.speed, allow_sim_failure=config.allow_sim_failure,
-                        perceive=perceiver, on_log=echo)
+                        perceive=perceive if perceiver is not None else None, on_log=echo)
     ex.connect()
     try:
         prepared = ex.prepare(scene, skeleton, actions)
@@ -143,6 +159,9 @@ def _on_franka(config: ExecuteConfig, scene, skeleton, actions, progress, percei
             echo("refused: nothing was sent to the robot")
             return None
         question = f"Move the robot at {config.host} through {len(skeleton)} steps at speed factor {config.speed:g}?"
+        if perceiver is not None:
+            question = (f"Move the robot at {config.host} to its perception pose, look, and (if the plan still passes the dry run "
+                        f"from what the camera sees) through {len(skeleton)} steps at speed factor {config.speed:g}, looking after each?")
         if not (config.yes or confirm(question)):
             echo("not confirmed: nothing was sent to the robot")
             return None

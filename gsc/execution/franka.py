@@ -47,7 +47,7 @@ from gsc.execution.base import (
     SafetyRefusal,
     StepReport,
 )
-from gsc.execution.safety import DryRun, RobotCalibration, Violation, check_scripts, dry_run
+from gsc.execution.safety import DryRun, RobotCalibration, Violation, check_look, check_scripts, dry_run, look_script
 from gsc.execution.sim import check_plan
 from gsc.world.motion import TRANSIT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose
@@ -453,7 +453,13 @@ class FrankaExecutor(OwnsWorld):
         actions = check_plan(skeleton, actions)
         start = self.measured(scene) if self.connected else scene
         dry = dry_run(self.world, start, skeleton, actions, self.allow_sim_failure)
-        return Prepared(start, dry, check_scripts(dry.scripts, self.calibration, start.tool))
+        violations = check_scripts(dry.scripts, self.calibration, start.tool)
+        if self.perceive is not None:  # the camera looks first and after every step, the arm at the perception pose
+            looks = [(0, -1, start)] + [(i, len(dry.scripts[i].commands), o.scene) for i, o in enumerate(dry.outcomes)]
+            for i, j, at in looks:
+                violations += [Violation(i, j, self.calibration.perception_pose, f"the move to the perception pose from there: {p}")
+                               for p in check_look(self.world, at, self.calibration)]
+        return Prepared(start, dry, violations)
 
     def run(
         self,
@@ -473,6 +479,12 @@ class FrankaExecutor(OwnsWorld):
         self.moves, self.grips = [], []
         result = ExecutionResult(success=False, scene=scene)
         try:
+            if self.perceive is not None:  # the plan starts from what the camera sees, the arm out of its way
+                seen = self._look(-1, scene, stopping, "before the run")
+                if seen is None:
+                    result.stopped = True
+                    return result
+                scene = result.scene = seen
             prepared = self.prepare(scene, skeleton, actions)
             if not prepared.safe:
                 shown = "; ".join(str(v) for v in prepared.violations[:3])
@@ -489,7 +501,17 @@ class FrankaExecutor(OwnsWorld):
                     status, reason = self._send(i, prepared.scripts[i], stopping)
                     # after a step that did not finish, where its objects are is unknown: without perception
                     # the report keeps them where they were before it (the robot is always as measured)
-                    after = self._observe(prepared.dry.outcomes[i].scene if status == "succeeded" else result.scene)
+                    believed = prepared.dry.outcomes[i].scene if status == "succeeded" else result.scene
+                    after = self.measured(believed)
+                    if self.perceive is not None and status != "stopped":
+                        back = Move(after.tool, TRANSIT)  # the next step's script starts where this one ended
+                        after = self._look(i, believed, stopping, f"after step {i + 1}")
+                        if after is None:
+                            status, reason, after = "stopped", "stopped by the operator on the way to the perception pose", result.scene
+                        elif status == "succeeded" and i + 1 < len(skeleton):
+                            if self._send(i, MotionScript("look", (), (back,)), stopping)[0] == "stopped":
+                                status, reason = "stopped", "stopped by the operator on the way back from the perception pose"
+                            after = self.measured(after)
                 except ExecutionError as e:
                     failed = StepReport(i, step, "failed", str(e), result.scene)
                     result.reports.append(failed)
@@ -511,14 +533,24 @@ class FrankaExecutor(OwnsWorld):
             self._armed = False  # an arming lasts one run
         return result
 
-    def _observe(self, believed: Scene) -> Scene:
-        scene = self.measured(believed)
-        if self.perceive is None:
-            return scene
+    def _look(self, step: int, believed: Scene, stopping, when: str) -> Scene | None:
+        """Move the tool to the calibration's perception pose (checked in the workspace and in simulation
+        first, as any motion) and perceive the scene from there; None when stopped on the way. A scene that
+        cannot be perceived (an object missing, or one whose support cannot be told) stops the run."""
+        here = self.measured(believed)
+        problems = check_look(self.world, here, self.calibration)
+        if problems:
+            raise SafetyRefusal(f"refused to move to the perception pose {when}: {'; '.join(problems)}",
+                                recover="put a reachable perception_pose in the robot calibration")
+        status, reason = self._send(step, look_script(self.calibration), stopping)
+        if status == "stopped":
+            return None
+        if status != "succeeded":
+            raise RobotError(f"could not reach the perception pose {when}: {reason}", recover=RECOVER_HINT)
         try:
-            return self.perceive(scene)
+            return self.perceive(self.measured(believed))
         except Exception as e:  # noqa: BLE001 - a world that cannot be seen is no world to go on in
-            raise ExecutionError(f"could not perceive the scene after the step: {e}",
+            raise ExecutionError(f"could not perceive the scene {when}: {e}; nothing more was sent to the robot",
                                  recover="make the named objects visible to the camera, then re-plan") from None
 
     def _send(self, step: int, script: MotionScript, stopping: Callable[[], bool]) -> tuple[str, str]:

@@ -24,7 +24,7 @@ import numpy as np
 
 from gsc.execution.base import SafetyRefusal
 from gsc.perception.calibration import read_pose
-from gsc.world.motion import Gripper, Move, MotionScript
+from gsc.world.motion import TRANSIT, Gripper, Move, MotionScript
 from gsc.world.poses import Pose, top_down, up_vector
 from gsc.world.primitives import PRIMITIVES, Outcome, PrimitiveError
 from gsc.world.robot import MAX_WIDTH
@@ -180,6 +180,26 @@ def check_scripts(scripts: Sequence[MotionScript], calibration: RobotCalibration
             elif isinstance(cmd, Gripper) and not 0.0 <= cmd.width <= MAX_WIDTH:
                 out.append(Violation(i, j, prev or Pose(), f"gripper width {cmd.width:.3f} m is outside [0, {MAX_WIDTH}]"))
     return out
+
+
+def look_script(calibration: RobotCalibration) -> MotionScript:
+    """The one transit that takes the tool to the perception pose, out of the camera's way."""
+    return MotionScript("look", (), (Move(calibration.perception_pose, TRANSIT),))
+
+
+def check_look(world: TableWorld, scene: Scene, calibration: RobotCalibration) -> list[str]:
+    """Why the tool may not go from `scene`'s tool pose to the perception pose (and back the same line):
+    the workspace along the line, and the move run in simulation (contacts, falling short)."""
+    script = look_script(calibration)
+    problems = [v.problem for v in check_scripts([script], calibration, scene.tool)]
+    world.reset(scene)
+    record = world.run(script)
+    touched = sorted(set().union(*record.contacts.values()) - {scene.held})
+    if touched:
+        problems.append(f"in simulation the arm touches {', '.join(touched)} on the way")
+    if record.missed:
+        problems.append(f"in simulation the tool stops {record.missed[0][1] * 100:.1f} cm short of it")
+    return problems
 
 
 @dataclass
