@@ -297,8 +297,65 @@ def test_the_scene_after_each_step_is_perceived(sim, world, plan):
             result = ex.run(SCENE, PICK_PLACE[:1], plan[:1])
         finally:
             ex.disconnect()
-    assert result.success and len(seen) == 1
+    assert result.success and len(seen) == 2  # from the perception pose, before the run and after the step
+    look = RobotCalibration.load(CALIBRATION).perception_pose
+    assert all(s.tool.distance(look)[0] < 0.01 for s in seen)
     after = result.reports[0].scene
-    assert after.held == "red_box" and after.tool.distance(seen[0].tool)[0] < 1e-9  # robot state from the robot
+    assert after.held == "red_box" and after.tool.distance(seen[-1].tool)[0] < 1e-9  # robot state from the robot
     d = np.linalg.norm(after.get("hook").pose.p - SCENE.get("hook").pose.p)
     assert d < 0.005 and after.get("hook").pose != SCENE.get("hook").pose  # the hook as the camera saw it
+
+
+def test_an_object_whose_support_cannot_be_told_stops_the_run_before_any_motion_of_the_plan(sim, world, plan):
+    from gsc.perception import CameraCalibration, TagMap, perceive
+    from gsc.perception.render import SyntheticCamera
+
+    camera, tags = CameraCalibration.load(), TagMap.load()
+    look = RobotCalibration.load(CALIBRATION).perception_pose
+    stacked = make_object("yellow_box", resting_pose("yellow_box", make_object("yellow_box", Pose()).size, 0.5, 0.1, 0.3, 0.08))
+    world_now = Scene((at("rack", 0.65, -0.2), at("red_box", 0.5, 0.1, 0.3), stacked))  # yellow on red, the rack's tag hidden
+    with SyntheticCamera(camera, tags) as synthetic:
+        image = synthetic.render(world_now, hide_tags=("rack",), arm_at=look)
+        ex = FrankaExecutor(sim.host, CALIBRATION, speed=1.0, world=world, perceive=lambda expected: perceive(image, camera, tags, None))
+        ex.connect()
+        try:
+            ex.arm()
+            with pytest.raises(ExecutionError, match="yellow_box.*does not show what it stands on"):
+                ex.run(SCENE, PICK_PLACE, plan)
+        finally:
+            ex.disconnect()
+    assert [m.target for m in ex.moves] == [look] and ex.grips == []  # only the move to look from
+    assert ex.moves[0].target.distance(ex.moves[0].reached)[0] < 0.01 and not ex.armed
+
+
+def test_gsc_execute_with_a_camera_looks_from_the_perception_pose_first(sim, world, plan, tmp_path, monkeypatch):
+    import cv2
+
+    import gsc.execution.franka as franka_module
+    from gsc.execution.commands import ExecuteConfig, run_execute
+    from gsc.perception import CameraCalibration, TagMap
+    from gsc.perception.render import SyntheticCamera
+    from gsc.session import Session, save
+    from gsc.world import encoding as E
+
+    look = RobotCalibration.load(CALIBRATION).perception_pose
+    with SyntheticCamera(CameraCalibration.load(), TagMap.load()) as synthetic:
+        cv2.imwrite(str(tmp_path / "frame.png"), synthetic.render(SCENE, arm_at=look))
+    arrays = {"candidate_actions": np.asarray(plan[:1], np.float32)[None], "candidate_states": np.zeros((1, 2, E.ROWS, E.F), np.float32),
+              "candidate_scores": np.ones((1, 1), np.float32), "ranking": np.array([0])}
+    path = save(Session("look", SCENE, PICK_PLACE[:1], {}, None, arrays), tmp_path)
+    made = []
+
+    class Recorded(FrankaExecutor):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, world=world, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(franka_module, "FrankaExecutor", Recorded)
+    lines = []
+    code = run_execute(ExecuteConfig(str(path), "franka", host=sim.host, yes=True, speed=1.0, camera=str(tmp_path / "frame.png")),
+                       echo=lines.append)
+    assert code == 0, lines
+    moves = made[0].moves
+    assert moves[0].target == look and moves[0].step == -1  # the camera looked first, the arm out of its way
+    assert moves[-1].target == look and len(moves) == 1 + len(made[0].prepare(SCENE, PICK_PLACE[:1], plan[:1]).scripts[0].moves()) + 1
