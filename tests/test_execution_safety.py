@@ -59,6 +59,30 @@ def test_calibration_round_trip_and_errors(tmp_path):
         RobotCalibration.load(tmp_path / "missing.json")
 
 
+def test_the_perception_pose_is_read_checked_and_defaults_for_older_files(tmp_path, world):
+    from gsc.execution.safety import PERCEPTION_POSE, check_look
+
+    doc = json.loads(open("assets/calibration/robot_identity.json").read())
+    doc.pop("perception_pose", None)  # a file written before the field existed
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(doc))
+    assert RobotCalibration.load(path).perception_pose == PERCEPTION_POSE
+    doc["perception_pose"] = {"position": [0.3, 0.1, 0.5], "orientation": list(top_down(0.2))}
+    path.write_text(json.dumps(doc))
+    calib = RobotCalibration.load(path)
+    assert calib.perception_pose.distance(Pose.make((0.3, 0.1, 0.5), top_down(0.2)))[0] < 1e-12
+    assert RobotCalibration.from_json(calib.to_json()).perception_pose == calib.perception_pose
+    doc["perception_pose"]["position"] = [0.3, 0.1, 0.9]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="perception_pose.*outside the workspace"):
+        RobotCalibration.load(path)
+    # the move there is checked like any motion: from the robot's home pose it is clear; past the base axis it is not
+    scene = Scene((make_object("red_box", resting_pose("box", (0.08, 0.055, 0.08), 0.5, 0.1, 0.0)),))
+    assert check_look(world, scene, RobotCalibration()) == []
+    behind = RobotCalibration(perception_pose=Pose.make((0.05, -0.1, 0.5), top_down(0.0)))
+    assert any("base axis" in p for p in check_look(world, scene.replace(tool=Pose.make((0.05, 0.3, 0.5), top_down(0.0))), behind))
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     st.lists(st.floats(-1, 1), min_size=3, max_size=3),

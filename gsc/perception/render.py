@@ -1,7 +1,7 @@
 """Synthetic camera images of a scene, AprilTags on the objects: PyBullet's TinyRenderer, no window.
 
 The table, the objects (the same parts `gsc.world.objects` gives the simulator) and, when the
-scene knows its joints, the Panda are drawn; each object carries its tag from the tag map as a
+scene knows its joints (or a tool pose is given, such as the perception pose), the Panda are drawn; each object carries its tag from the tag map as a
 textured square (the printed tag with its white margin) at the tag's pose. The camera is the
 one a calibration file describes: its intrinsics become PyBullet's projection (pixel centres
 at integer coordinates, as OpenCV has them) and its extrinsics the view. Rendering at `supersample`
