@@ -94,13 +94,21 @@ def url(s: Studio) -> str:
     return f"http://127.0.0.1:{s.server.get_port()}"
 
 
+@contextlib.contextmanager
+def studio_page(studio, browser):
+    p = B.open_studio(browser, url(studio), viewport=B.SMALL)
+    try:
+        yield p
+    finally:
+        if not p.is_closed():
+            p.close()
+
+
 @pytest.fixture(scope="module")
 def page(studio, browser):
     """The first browser's page (opened once: loading the studio in software WebGL takes a while)."""
-    p = B.open_studio(browser, url(studio), viewport=B.SMALL)
-    yield p
-    if not p.is_closed():
-        p.close()
+    with studio_page(studio, browser) as p:
+        yield p
 
 
 def test_end_to_end_plan_scrub_simulate_screenshot(studio, page, tmp_path):
@@ -217,10 +225,8 @@ def test_browsers_share_one_state_and_one_plan_at_a_time(studio, browser, page, 
 @pytest.fixture(scope="module")
 def bench_page(studio, browser):
     """A page of its own for the workbench tests (the first browser's is closed by the test before them)."""
-    p = B.open_studio(browser, url(studio), viewport=B.SMALL)
-    yield p
-    if not p.is_closed():
-        p.close()
+    with studio_page(studio, browser) as p:
+        yield p
 
 
 def test_an_evaluation_outlives_its_browser_shows_its_rate_and_opens_a_trial(studio, browser, bench_page):
@@ -321,33 +327,32 @@ def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio,
     s, name = studio, "hook_reach-1_seed0"
     assert s.jobs.wait(60)
     shutil.copytree(Path(__file__).resolve().parents[1] / "sessions" / name, s.sessions_root / name)
-    page = B.open_studio(browser, url(s), viewport=B.SMALL)
-    try:
+    with studio_page(s, browser) as page:
         page.get_by_role("tab", name="Sessions").click()
         page.get_by_role("button", name="Refresh the list").click()
         B.wait_for(lambda: name in s.sessions_panel.sessions.options, 60, "the session to be listed")
-        s.sessions_panel.sessions.value = name  # (viser's dropdown is not a native select)
+        B.choose(page, "Saved sessions", name)
         page.get_by_role("button", name="Load session").click()
         B.wait_for(lambda: s.status == f"Loaded session {name}.", 60, "the session to load")
         with FrankySim() as sim:
-            page.get_by_role("tab", name="Run").click()
-            page.get_by_text("Robot", exact=True).first.click()  # unfold the Robot folder
-            B.text_box(page, "Robot address").fill(sim.host)
-            B.wait_for(lambda: s.executor_panel.address.value == sim.host, 60, "the address to arrive")
-            page.get_by_role("button", name="Connect").click()
-            B.wait_for(lambda: s.runs.robot is not None, 60, "the robot to connect")
-            page.get_by_label("Armed").check()
-            B.wait_for(lambda: s.runs.control.held, 60, "the robot to be armed")
-            s.runs.set_value("robot_speed", 1.0)
-            page.get_by_role("button", name="Send to robot").click()
-            page.get_by_role("button", name="Confirm: move the robot").click()
-            B.wait_for(lambda: s.status.startswith("Robot run "), 300, "the robot run to end")
-            assert s.status == "Robot run succeeded.", s.log
-            assert [r.status for r in s.runs.reports if r.status != "running"] == ["succeeded"] * 4
-            s.runs.robot.disconnect()
-    finally:
-        s.runs.robot, s.runs.robot_armed = None, False
-        page.close()
+            try:
+                page.get_by_role("tab", name="Run").click()
+                page.get_by_text("Robot", exact=True).first.click()  # unfold the Robot folder
+                B.text_box(page, "Robot address").fill(sim.host)
+                B.wait_for(lambda: s.executor_panel.address.value == sim.host, 60, "the address to arrive")
+                page.get_by_role("button", name="Connect").click()
+                B.wait_for(lambda: s.runs.robot is not None, 60, "the robot to connect")
+                page.get_by_label("Armed").check()
+                B.wait_for(lambda: s.runs.control.held, 60, "the robot to be armed")
+                s.runs.set_value("robot_speed", 1.0)
+                page.get_by_role("button", name="Send to robot").click()
+                page.get_by_role("button", name="Confirm: move the robot").click()
+                B.wait_for(lambda: s.status.startswith("Robot run "), 300, "the robot run to end")
+                assert s.status == "Robot run succeeded.", s.log
+                assert [r.status for r in s.runs.reports if r.status != "running"] == ["succeeded"] * 4
+                s.runs.robot.disconnect()
+            finally:
+                s.runs.robot, s.runs.robot_armed = None, False
 
 
 def test_a_browser_without_the_token_gets_no_panel_and_no_scene(gated, browser, caplog):
