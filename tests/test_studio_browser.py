@@ -275,8 +275,9 @@ def test_a_failed_simulation_is_marked_in_the_scene(studio, bench_page):
     page.get_by_role("tab", name="Run").click()
     page.get_by_role("button", name="Simulate").click()
     B.wait_for(lambda: s.jobs.busy is None and s.runs.reports and s.status.startswith("Simulation "), 120, "the simulation")
-    failure = s.state.failure  # the untrained networks' plan fails
-    assert failure is not None and s.failure_view.drawn is failure
+    with s.lock:  # (the run's end sets the status, then redraws, under the lock)
+        failure, drawn = s.state.failure, s.failure_view.drawn
+    assert failure is not None and drawn is failure  # the untrained networks' plan fails, and it is drawn
     page.get_by_text(f"Step {failure.label}").first.wait_for(timeout=30_000)
     page.get_by_role("button", name="Show the failing step").click()
     B.wait_for(lambda: s.state.focus == failure.index, 30, "the player to jump to the failing step")
@@ -319,7 +320,7 @@ def test_a_glb_is_downloaded_and_read_back(studio, bench_page, tmp_path):
         assert poses[f"scene/{o.name}"].distance(o.pose)[0] < 1e-5
 
 
-def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio, browser):
+def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio, bench_page):
     pytest.importorskip("franky")
     pytest.importorskip("franky_sim")
     from gsc.execution.simserver import FrankySim
@@ -327,7 +328,8 @@ def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio,
     s, name = studio, "hook_reach-1_seed0"
     assert s.jobs.wait(60)
     shutil.copytree(Path(__file__).resolve().parents[1] / "sessions" / name, s.sessions_root / name)
-    with studio_page(s, browser) as page:
+    page = bench_page  # the last of the workbench page's tests: it closes the page, so the token tests' load alone
+    try:
         page.get_by_role("tab", name="Sessions").click()
         page.get_by_role("button", name="Refresh the list").click()
         B.wait_for(lambda: name in s.sessions_panel.sessions.options, 60, "the session to be listed")
@@ -353,6 +355,8 @@ def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio,
                 s.runs.robot.disconnect()
             finally:
                 s.runs.robot, s.runs.robot_armed = None, False
+    finally:
+        page.close()
 
 
 def test_a_browser_without_the_token_gets_no_panel_and_no_scene(gated, browser, caplog):
