@@ -23,7 +23,6 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from gsc.execution.base import ExecutionError, ExecutionResult, StepReport
@@ -138,12 +137,13 @@ def _drift(echo, planned, seen) -> None:
 def _on_franka(config: ExecuteConfig, scene, skeleton, actions, progress, perceiver, echo, confirm) -> ExecutionResult | None:
     from gsc.execution.franka import FrankaExecutor
 
-    looked: list[Scene] = []
+    first = True
 
     def perceive(expected: Scene) -> Scene:
+        nonlocal first
         seen = perceiver(expected)
-        if not looked:  # the first look, before the run: what moved since the plan was made
-            looked.append(seen)
+        if first:  # the first look, before the run: what moved since the plan was made
+            first = False
             _drift(echo, expected, seen)
         return seen
 
