@@ -84,14 +84,14 @@ def test_the_scene_is_perceived_from_the_camera_first(tmp_path, actions):
         cv2.imwrite(str(tmp_path / "frame.png"), camera.render(moved.replace(joints=None)))
     path = session_with(actions, tmp_path)
     lines = []
-    assert run_execute(ExecuteConfig(str(path), "sim", camera=str(tmp_path / "frame.png"), json=str(tmp_path / "o.json")), echo=lines.append) == 0
+    assert run_execute(ExecuteConfig(str(path), "sim", camera=(str(tmp_path / "frame.png"),), json=str(tmp_path / "o.json")), echo=lines.append) == 0
     assert any(line.startswith("perceived: yellow_box is 3.0 cm") for line in lines)
     final = Scene.from_json(json.loads((tmp_path / "o.json").read_text())["scene"])
     assert abs(final.get("yellow_box").pose.position[1] + 0.22) < 0.005  # the run started from what the camera saw
     # an object the camera cannot see is named, and nothing runs
     with SyntheticCamera(CameraCalibration.load(), TagMap.load()) as camera:
         cv2.imwrite(str(tmp_path / "frame.png"), camera.render(moved.replace(joints=None), hide_tags=("red_box",)))
-    assert run_execute(ExecuteConfig(str(path), "sim", camera=str(tmp_path / "frame.png")), echo=lines.append) == 1
+    assert run_execute(ExecuteConfig(str(path), "sim", camera=(str(tmp_path / "frame.png"),)), echo=lines.append) == 1
     assert "red_box" in lines[-1] and "not seen" in lines[-1]
 
 

@@ -353,7 +353,7 @@ def test_gsc_execute_with_a_camera_looks_from_the_perception_pose_first(sim, wor
 
     monkeypatch.setattr(franka_module, "FrankaExecutor", Recorded)
     lines = []
-    code = run_execute(ExecuteConfig(str(path), "franka", host=sim.host, yes=True, speed=1.0, camera=str(tmp_path / "frame.png")),
+    code = run_execute(ExecuteConfig(str(path), "franka", host=sim.host, yes=True, speed=1.0, camera=(str(tmp_path / "frame.png"),)),
                        echo=lines.append)
     assert code == 0, lines
     moves = made[0].moves

@@ -129,7 +129,7 @@ def test_tags_decode_to_their_ids_and_unknown_ids_are_listed(camera):
     partial = TagMap(TAGS.family, {i: t for i, t in TAGS.tags.items() if t.object != "hook"})
     truth = Scene((at("hook", 0.4, -0.3), at("red_box", 0.4, 0.1)), joints=None)
     obs = observe(camera.render(truth), CAMERA, partial)
-    assert obs.unknown == [TAGS.for_object("hook").id] and list(obs.seen) == ["red_box"]
+    assert obs.unknown == [TAGS.of("hook")[0].id] and list(obs.seen) == ["red_box"]
 
 
 def test_the_image_must_match_the_calibration(camera, tmp_path):
@@ -143,8 +143,7 @@ def test_the_image_must_match_the_calibration(camera, tmp_path):
     doc = json.loads(open("assets/apriltags/tag_map.json").read())
     doc["tags"]["9"] = dict(doc["tags"]["0"])
     (tmp_path / "tags.json").write_text(json.dumps(doc))
-    with pytest.raises(CalibrationError, match="already has a tag"):
-        TagMap.load(tmp_path / "tags.json")
+    assert [t.id for t in TagMap.load(tmp_path / "tags.json").of("blue_box")] == [0, 9]  # an object may carry several
     doc["tags"]["9"]["object"] = "lamp"
     (tmp_path / "tags.json").write_text(json.dumps(doc))
     with pytest.raises(CalibrationError, match="lamp"):
@@ -159,17 +158,17 @@ def test_sources_and_the_command_line(camera, tmp_path):
     assert isinstance(open_source("opencv:2"), OpenCVCamera) and isinstance(open_source("realsense"), RealSenseCamera)
     with pytest.raises(PerceptionError, match="no such image"):
         ImageFile(tmp_path / "none.png").read()
-    perceiver = Perceiver(ImageFile(path), CAMERA, TAGS)
+    perceiver = Perceiver([(ImageFile(path), CAMERA)], TAGS)
     seen = perceiver(truth)
     assert errors(truth, seen)["yellow_box"][0] < POSITION_TOL and perceiver.last.missing == {}
     lines = []
     out = tmp_path / "scene.json"
-    code = run_perceive(PerceiveConfig(str(path), expect=("red_box", "yellow_box", "hook"), json=str(out)), echo=lines.append)
+    code = run_perceive(PerceiveConfig((str(path),), expect=("red_box", "yellow_box", "hook"), json=str(out)), echo=lines.append)
     assert code == 1 and any("hook: NOT SEEN" in line for line in lines)
     report = json.loads(out.read_text())
     back = Scene.from_json(report["scene"])
     assert errors(truth, back)["red_box"][0] < POSITION_TOL and list(report["missing"]) == ["hook"]
-    assert run_perceive(PerceiveConfig(str(path), expect=("red_box",)), echo=lines.append) == 0
+    assert run_perceive(PerceiveConfig((str(path),), expect=("red_box",)), echo=lines.append) == 0
 
 
 def on_rack_scene() -> Scene:

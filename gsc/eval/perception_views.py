@@ -46,7 +46,7 @@ def measure(n_scenes: int, perception_pose: Pose, camera: CameraCalibration, tag
                         r["seen"][o.name] += 1
                         if abs(obs.scene.get(o.name).pose.position[2] - o.pose.position[2]) > 0.02:
                             r["wrong_support"] += 1
-                        spec = tags.for_object(o.name)
+                        spec = tags.tags[obs.seen[o.name].tag]
                         s = obs.seen[o.name]
                         z = pnp_pose(camera, TagDetection(s.tag, s.pixels), spec.size).position[2]
                         r["pnp"].append(z - (o.pose * spec.offset).position[2])

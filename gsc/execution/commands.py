@@ -3,13 +3,14 @@ as the studio.
 
     gsc execute --session PATH --backend sim
     gsc execute --session PATH --backend franka --host 172.16.0.2 [--speed 0.2] [--calib PATH] [--yes]
-                [--camera SPEC --camera-calib PATH [--tags PATH]] [--allow-sim-failure] [--json PATH]
+                [--camera SPEC ... --camera-calib PATH [--tags PATH]] [--allow-sim-failure] [--json PATH]
 
 On a Franka: the plan is dry-run in simulation from the robot's measured pose and every waypoint is
 checked before anything is asked; then a confirmation (type `yes`, or `--yes`) arms the executor
 for this one run. Ctrl-C stops the robot. With `--camera` the scene is perceived before the run
 (the session's scene is only what is expected to be seen) and again after every step, so the
 report holds the world as it is; the re-planning loop (gsc.planning.closed_loop) takes those scenes.
+A calibration file listing several cameras takes one `--camera` for each, in its order; their views are fused.
 On a Franka the arm first moves to the calibration's perception pose, out of the camera's view, and
 the plan is dry-run again from what is seen there; it returns there to look after every step.
 """
@@ -43,7 +44,7 @@ class ExecuteConfig:
     speed: float = 0.2
     calib: str = DEFAULT_CALIBRATION
     allow_sim_failure: bool = False
-    camera: str | None = None  # an image source for perception: a file, opencv:N, realsense
+    camera: tuple[str, ...] = ()  # image sources for perception, one per camera: a file, opencv:N, realsense
     camera_calib: str | None = None
     tags: str | None = None
     json: str | None = None
@@ -84,6 +85,7 @@ def run_execute(config: ExecuteConfig, echo: Callable[[str], None] = print, conf
         else:
             echo(f"step {r.index + 1}/{len(skeleton)} {r.step}: {MARK[r.status]}" + (f" ({r.reason})" if r.reason else ""))
 
+    perceiver = None
     try:
         perceiver = _perceiver(config)
         scene = session.scene
@@ -110,6 +112,9 @@ def run_execute(config: ExecuteConfig, echo: Callable[[str], None] = print, conf
     except (ValueError, RuntimeError) as e:  # calibration files, perception (missing objects named)
         echo(f"error: {e}")
         return 1
+    finally:
+        if perceiver is not None:
+            perceiver.close()
     echo("done: every step succeeded" if result.success else ("stopped" if result.stopped else "failed"))
     if config.json:
         _write(config.json, result)
@@ -117,14 +122,12 @@ def run_execute(config: ExecuteConfig, echo: Callable[[str], None] = print, conf
 
 
 def _perceiver(config: ExecuteConfig):
-    if config.camera is None:
+    if not config.camera:
         return None
-    from gsc.perception.calibration import DEFAULT_CAMERA, DEFAULT_TAG_MAP, CameraCalibration, TagMap
-    from gsc.perception.reconstruct import Perceiver
-    from gsc.perception.sources import open_source
+    from gsc.perception.calibration import DEFAULT_CAMERA, DEFAULT_TAG_MAP
+    from gsc.perception.sources import open_perceiver
 
-    camera = CameraCalibration.load(config.camera_calib or DEFAULT_CAMERA)
-    return Perceiver(open_source(config.camera, camera.width, camera.height), camera, TagMap.load(config.tags or DEFAULT_TAG_MAP))
+    return open_perceiver(config.camera, config.camera_calib or DEFAULT_CAMERA, config.tags or DEFAULT_TAG_MAP)
 
 
 def _drift(echo, planned, seen) -> None:
@@ -191,7 +194,7 @@ def _write(path: str, result: ExecutionResult, error: str | None = None) -> None
 def _execute(args: argparse.Namespace) -> int:
     return run_execute(ExecuteConfig(
         session=args.session, backend=args.backend, host=args.host, yes=args.yes, speed=args.speed, calib=args.calib,
-        allow_sim_failure=args.allow_sim_failure, camera=args.camera, camera_calib=args.camera_calib, tags=args.tags,
+        allow_sim_failure=args.allow_sim_failure, camera=tuple(args.camera or ()), camera_calib=args.camera_calib, tags=args.tags,
         json=args.json,
     ))
 
@@ -205,8 +208,10 @@ def add_execute(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=0.2, help="speed factor in (0, 1] (franka)")
     p.add_argument("--calib", default=DEFAULT_CALIBRATION, help="robot calibration JSON: world-to-base, tool, workspace")
     p.add_argument("--allow-sim-failure", action="store_true", help="send even if a step fails in the dry run")
-    p.add_argument("--camera", default=None, help="perceive the scene first and after each step: a file, opencv:N, realsense")
-    p.add_argument("--camera-calib", default=None, help="camera calibration JSON (default: the shipped overhead camera)")
+    p.add_argument("--camera", action="append", default=None,
+                   help="perceive the scene first and after each step: a file, opencv:N, realsense (once per camera)")
+    p.add_argument("--camera-calib", default=None, help="camera calibration JSON, one camera or several "
+                   "(default: the shipped overhead camera)")
     p.add_argument("--tags", default=None, help="tag-to-object map JSON (default: assets/apriltags/tag_map.json)")
     p.add_argument("--json", default=None, help="write the outcome here")
     p.set_defaults(func=_execute)

@@ -7,9 +7,9 @@ from importlib import import_module
 
 _WHERE = {
     "CalibrationError": "calibration", "CameraCalibration": "calibration", "TagMap": "calibration",
-    "TagSpec": "calibration", "look_at": "calibration",
+    "TagSpec": "calibration", "load_cameras": "calibration", "look_at": "calibration",
     "MissingObjects": "reconstruct", "Observation": "reconstruct", "PerceptionError": "reconstruct", "Perceiver": "reconstruct",
-    "Sighting": "reconstruct", "observe": "reconstruct", "perceive": "reconstruct",
+    "Sighting": "reconstruct", "observe": "reconstruct", "observe_views": "reconstruct", "perceive": "reconstruct",
     "open_source": "sources",
 }
 __all__ = sorted(_WHERE)

@@ -1,12 +1,14 @@
-"""The camera's calibration and the tag-to-object map: the two files perception reads.
+"""The cameras' calibration and the tag-to-object map: the two files perception reads.
 
 Camera (`assets/calibration/camera_overhead.json`): the image size, the OpenCV intrinsics `K`
 and distortion `dist`, and `camera_in_world`, the pose in the world of the OpenCV camera frame
-(x right, y down, z along the optical axis).
+(x right, y down, z along the optical axis). A file may instead list several cameras under
+`cameras`, each with a `name` (`assets/calibration/camera_pair.json`); `load_cameras` reads either.
 
 Tags (`assets/apriltags/tag_map.json`): the AprilTag family, and for each tag id the object it
 sits on, the tag's edge length (the black square, metres) and its pose in the object's frame
-(tag x to the right of the printed tag, y up it, z out of its face).
+(tag x to the right of the printed tag, y up it, z out of its face). An object may carry several
+tags (the rack has one at each front corner, so a box standing on one still leaves the other seen).
 """
 
 from __future__ import annotations
@@ -63,10 +65,11 @@ class CameraCalibration:
     K: np.ndarray  # (3, 3)
     dist: np.ndarray  # (5,) or empty
     camera_in_world: Pose  # the OpenCV camera frame in the world
+    name: str = "camera"
 
     def to_json(self) -> dict:
         return {
-            "schema": SCHEMA, "width": self.width, "height": self.height, "K": self.K.tolist(),
+            "schema": SCHEMA, "name": self.name, "width": self.width, "height": self.height, "K": self.K.tolist(),
             "dist": self.dist.tolist(), "camera_in_world": self.camera_in_world.to_json(),
         }
 
@@ -87,11 +90,15 @@ class CameraCalibration:
             raise CalibrationError(f"{where}.dist: expected 0, 4, 5, 8, 12 or 14 coefficients, got {dist.size}")
         if width <= 0 or height <= 0:
             raise CalibrationError(f"{where}: width and height must be positive")
-        return CameraCalibration(width, height, K, dist, pose)
+        return CameraCalibration(width, height, K, dist, pose, str(data.get("name", "camera")))
 
     @staticmethod
     def load(path: str | Path = DEFAULT_CAMERA) -> "CameraCalibration":
-        return CameraCalibration.from_json(_read(path), str(path))
+        """The one camera of a calibration file (a file listing several is refused: see `load_cameras`)."""
+        cameras = load_cameras(path)
+        if len(cameras) != 1:
+            raise CalibrationError(f"{path}: lists {len(cameras)} cameras where one is expected")
+        return cameras[0]
 
     @staticmethod
     def pinhole(width: int, height: int, vertical_fov_deg: float, camera_in_world: Pose) -> "CameraCalibration":
@@ -99,6 +106,26 @@ class CameraCalibration:
         f = (height / 2.0) / np.tan(np.radians(vertical_fov_deg) / 2.0)
         K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
         return CameraCalibration(width, height, K, np.zeros(5), camera_in_world)
+
+
+def load_cameras(path: str | Path = DEFAULT_CAMERA) -> list[CameraCalibration]:
+    """The cameras of a calibration file: the one it describes, or each of those it lists under `cameras`."""
+    data = _read(path)
+    if "cameras" not in data:
+        return [CameraCalibration.from_json(data, str(path))]
+    entries = data["cameras"]
+    if not isinstance(entries, list) or not entries:
+        raise CalibrationError(f"{path}.cameras: expected a non-empty list of cameras")
+    cameras = []
+    for i, entry in enumerate(entries):
+        where = f"{path}.cameras[{i}]"
+        if not isinstance(entry, dict):
+            raise CalibrationError(f"{where}: expected a JSON object")
+        camera = CameraCalibration.from_json({"name": f"camera{i}", **entry}, where)
+        if camera.name in [c.name for c in cameras]:
+            raise CalibrationError(f"{where}.name: {camera.name!r} is already the name of a camera")
+        cameras.append(camera)
+    return cameras
 
 
 def look_at(eye, target, up=(1.0, 0.0, 0.0)) -> Pose:
@@ -130,12 +157,13 @@ class TagMap:
     family: str = "36h11"
     tags: dict[int, TagSpec] = field(default_factory=dict)
 
-    def for_object(self, name: str) -> TagSpec | None:
-        return next((t for t in self.tags.values() if t.object == name), None)
+    def of(self, name: str) -> list[TagSpec]:
+        """The tags on object `name` (none if it carries no tag)."""
+        return [t for t in self.tags.values() if t.object == name]
 
     @property
     def objects(self) -> list[str]:
-        return [t.object for t in self.tags.values()]
+        return list(dict.fromkeys(t.object for t in self.tags.values()))
 
     @staticmethod
     def load(path: str | Path = DEFAULT_TAG_MAP) -> "TagMap":
@@ -158,8 +186,6 @@ class TagMap:
                 O.catalogue_kind(tag.object)
             except KeyError as e:
                 raise CalibrationError(f"{where}.object: {e.args[0]}") from None
-            if tag.object in [t.object for t in tags.values()]:
-                raise CalibrationError(f"{where}.object: {tag.object} already has a tag")
             tags[tag.id] = tag
         if not tags:
             raise CalibrationError(f"{path}: no tags")

@@ -18,7 +18,7 @@ name, with why: outside the camera's view, hidden under the rack, or a tag not v
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -29,6 +29,8 @@ from gsc.world import objects as O
 from gsc.world.poses import Pose, from_yaw, wrap_angle
 from gsc.world.scene import Scene, SceneObject, make_object
 
+AGREE_POSITION = 0.01  # m: two tags or two views of one object farther apart than this disagree
+AGREE_YAW = math.radians(3.0)
 HEIGHT_WARNING = 0.05  # m between the tag's PnP height and the support's: probably stacked or tipped
 # m: a tag's PnP height this close to a support's tells which it stands on. Under half the rack's 16 cm
 # height, so no tag fits both; wide enough for a real 4 cm tag's depth error (synthetic images: under 0.5 cm).
@@ -56,6 +58,7 @@ class Sighting:
     support: str  # "table" or the rack's name
     height_error: float  # PnP height of the tag minus the height the support implies, m
     pixels: np.ndarray  # the tag's corners in the image
+    camera: str = "camera"  # the name of the camera whose image they are in
 
 
 @dataclass
@@ -68,14 +71,16 @@ class Observation:
     problems: list[str] = field(default_factory=list)
     ambiguous: dict[str, str] = field(default_factory=dict)  # objects seen whose support cannot be told -> why
     assumed: dict[str, str] = field(default_factory=dict)  # objects placed on a support the image does not show -> how
+    disagreements: dict[str, str] = field(default_factory=dict)  # objects whose tags or views disagree -> by how much
 
     def to_json(self) -> dict:
         return {
             "scene": self.scene.to_json(),
             "seen": {n: {"tag": s.tag, "x": s.pose.position[0], "y": s.pose.position[1], "z": s.pose.position[2],
-                         "yaw": s.pose.yaw, "support": s.support, "height_error": s.height_error} for n, s in self.seen.items()},
+                         "yaw": s.pose.yaw, "support": s.support, "height_error": s.height_error, "camera": s.camera}
+                     for n, s in self.seen.items()},
             "missing": self.missing, "not_seen": self.not_seen, "unknown_tags": self.unknown, "problems": self.problems,
-            "ambiguous": self.ambiguous, "assumed": self.assumed,
+            "ambiguous": self.ambiguous, "assumed": self.assumed, "disagreements": self.disagreements,
         }
 
 
@@ -97,59 +102,95 @@ def _on_rack(pose: Pose, rack: Pose) -> bool:
     return abs(local[0]) < O.RACK_SIZE[0] / 2 - RACK_MARGIN and abs(local[1]) < O.RACK_SIZE[1] / 2 - RACK_MARGIN
 
 
+@dataclass(frozen=True)
+class _Look:
+    """One tag of an object found in one camera's image."""
+
+    camera: CameraCalibration
+    det: TagDetection
+    spec: TagSpec
+
+    @property
+    def area(self) -> float:
+        """The tag's area in the image (px^2): the larger, the better the view of it."""
+        x, y = self.det.corners[:, 0], self.det.corners[:, 1]
+        return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
 def observe(image: np.ndarray, camera: CameraCalibration, tags: TagMap | None = None, expected: Scene | None = None) -> Observation:
-    """Everything the image says about the scene; never raises for what it cannot see."""
+    """Everything one camera's image says about the scene; never raises for what it cannot see."""
+    return observe_views([(image, camera)], tags, expected)
+
+
+def observe_views(views: Sequence[tuple[np.ndarray, CameraCalibration]], tags: TagMap | None = None,
+                  expected: Scene | None = None) -> Observation:
+    """Everything the cameras' images say about the scene, fused: each object from the tag and view
+    that see it largest; its other tags and views only check it (`disagreements` beyond AGREE_*)."""
     tags = tags or TagMap.load()
-    check_image(image, camera)
-    found: dict[int, TagDetection] = {}
+    if not views:
+        raise PerceptionError("no camera image to observe")
+    looks: dict[str, list[_Look]] = {}
     unknown, problems = [], []
-    for det in detect_tags(image, tags.family):
-        if det.id not in tags.tags:
-            unknown.append(det.id)
-        elif det.id in found:
-            problems.append(f"tag {det.id} ({tags.tags[det.id].object}) is seen twice; the first is used")
-        else:
-            found[det.id] = det
+    for image, camera in views:
+        check_image(image, camera)
+        here: set[int] = set()
+        for det in detect_tags(image, tags.family):
+            if det.id not in tags.tags:
+                unknown.append(det.id)
+            elif det.id in here:
+                problems.append(f"tag {det.id} ({tags.tags[det.id].object}) is seen twice by {camera.name}; the first is used")
+            else:
+                here.add(det.id)
+                looks.setdefault(tags.tags[det.id].object, []).append(_Look(camera, det, tags.tags[det.id]))
     held = expected.held if expected is not None else None
     known = {o.name: o for o in expected.objects} if expected is not None else {}
 
-    def template(spec: TagSpec) -> SceneObject:
-        return known.get(spec.object) or make_object(spec.object, Pose())
+    def template(name: str) -> SceneObject:
+        return known.get(name) or make_object(name, Pose())
 
     seen: dict[str, Sighting] = {}
     ambiguous: dict[str, str] = {}
     assumed: dict[str, str] = {}
+    disagreements: dict[str, str] = {}
     # racks a box might stand on without the rack itself in sight: the expected scene's, else the tag map's
     racks = [o.name for o in expected.objects if o.kind == "rack"] if expected is not None else \
-        [t.object for t in tags.tags.values() if template(t).kind == "rack"]
-    # the rack first: boxes may stand on it
-    specs = sorted((tags.tags[i] for i in found), key=lambda s: template(s).kind != "rack")
-    for spec in specs:
-        if spec.object == held:
+        [n for n in tags.objects if template(n).kind == "rack"]
+    for name in sorted(looks, key=lambda n: template(n).kind != "rack"):  # the rack first: boxes may stand on it
+        if name == held:
             continue
-        obj, det = template(spec), found[spec.id]
-        measured_z = pnp_pose(camera, det, spec.size).position[2]
+        obj = template(name)
+        best, *others = sorted(looks[name], key=lambda look: -look.area)
+        measured_z = pnp_pose(best.camera, best.det, best.spec.size).position[2]
         seen_racks = {n: s.pose for n, s in seen.items() if n in racks} if obj.kind == "box" else {}
         unseen = [r for r in racks if r not in seen] if obj.kind == "box" else []
-        choice = _support(camera, det, spec, obj, measured_z, seen_racks, unseen, known.get(spec.object))
+        choice = _support(best.camera, best.det, best.spec, obj, measured_z, seen_racks, unseen, known.get(name))
         if isinstance(choice, str):
-            ambiguous[spec.object] = choice
+            ambiguous[name] = choice
             continue
         support, pose, err, note = choice
         if note:
-            assumed[spec.object] = note
+            assumed[name] = note
         if abs(err) > HEIGHT_WARNING:
-            problems.append(f"{spec.object}: its tag is {err * 100:+.0f} cm off the height of resting on the {support} (stacked or tipped?)")
-        seen[spec.object] = Sighting(spec.id, pose, support, float(err), det.corners)
+            problems.append(f"{name}: its tag is {err * 100:+.0f} cm off the height of resting on the {support} (stacked or tipped?)")
+        support_z = pose.position[2] - O.bottom_offset(obj.kind, obj.size)
+        for other in others:
+            alt = _locate(other.camera, other.det, other.spec, obj, support_z)
+            gap, turn = float(np.linalg.norm(alt.p - pose.p)), abs(wrap_angle(alt.yaw - pose.yaw))
+            if gap > AGREE_POSITION or turn > AGREE_YAW:
+                disagreements[name] = (f"{other.camera.name}'s view of tag {other.spec.id} puts it {gap * 100:.1f} cm and "
+                                       f"{math.degrees(turn):.1f} deg from where {best.camera.name}'s view of tag {best.spec.id} does")
+                problems.append(f"{name}: {disagreements[name]}")
+        seen[name] = Sighting(best.spec.id, pose, support, float(err), best.det.corners, best.camera.name)
 
     missing = {}
     if expected is not None:
+        cameras = [camera for _, camera in views]
         for o in expected.objects:
             if o.name not in seen and o.name != held and o.name not in ambiguous:
-                missing[o.name] = _why_unseen(camera, tags, o, expected, seen)
+                missing[o.name] = _why_unseen(cameras, tags, o, expected, seen)
     scene = _scene(tags, seen, expected, template, missing)
-    not_seen = [t.object for t in tags.tags.values() if t.object not in seen and t.object != held and t.object not in ambiguous]
-    return Observation(scene, seen, missing, not_seen, unknown, problems, ambiguous, assumed)
+    not_seen = [n for n in tags.objects if n not in seen and n != held and n not in ambiguous]
+    return Observation(scene, seen, missing, not_seen, list(dict.fromkeys(unknown)), problems, ambiguous, assumed, disagreements)
 
 
 def _support(camera: CameraCalibration, det: TagDetection, spec: TagSpec, obj: SceneObject, measured_z: float,
@@ -186,22 +227,27 @@ def _tag_z(spec: TagSpec, obj: SceneObject, support_z: float) -> float:
     return support_z + O.bottom_offset(obj.kind, obj.size) + spec.offset.position[2]
 
 
-def _why_unseen(camera: CameraCalibration, tags: TagMap, o: SceneObject, expected: Scene, seen: dict[str, Sighting]) -> str:
-    spec = tags.for_object(o.name)
-    if spec is None:
+def _why_unseen(cameras: list[CameraCalibration], tags: TagMap, o: SceneObject, expected: Scene, seen: dict[str, Sighting]) -> str:
+    specs = tags.of(o.name)
+    if not specs:
         return "it has no tag in the tag map"
-    h = spec.size / 2
-    tag = o.pose * spec.offset
-    _, inside = project(camera, np.array([tag.transform(c) for c in ((-h, h, 0), (h, h, 0), (h, -h, 0), (-h, -h, 0))]))
-    if not inside.any():
-        return f"its tag (id {spec.id}) would be outside the camera's view"
-    if not inside.all():
-        return f"its tag (id {spec.id}) would be at the edge of the camera's view, partly outside it"
+    ids = ", ".join(str(spec.id) for spec in specs)
+    label = f"its tag (id {ids})" if len(specs) == 1 else f"its tags (ids {ids})"
+    view = "the camera's view" if len(cameras) == 1 else "every camera's view"
+    inside = []
+    for spec in specs:
+        h, tag = spec.size / 2, o.pose * spec.offset
+        corners = np.array([tag.transform(c) for c in ((-h, h, 0), (h, h, 0), (h, -h, 0), (-h, -h, 0))])
+        inside += [project(camera, corners)[1] for camera in cameras]
+    if not any(i.any() for i in inside):
+        return f"{label} would be outside {view}"
+    if not any(i.all() for i in inside):
+        return f"{label} would be at the edge of {view}, partly outside it"
     for name, s in seen.items():
         rack = expected.get(name) if expected.has(name) else None
         if rack is not None and rack.kind == "rack" and _on_rack(o.pose, s.pose) and o.pose.position[2] < s.pose.position[2]:
             return f"it is under {name}, hidden from the camera"
-    return f"its tag (id {spec.id}) is not visible: occluded, or the object is not where it was"
+    return f"{label} not visible: occluded, or the object is not where it was"
 
 
 def _scene(tags: TagMap, seen: dict[str, Sighting], expected: Scene | None, template, missing: dict[str, str]) -> Scene:
@@ -215,9 +261,9 @@ def _scene(tags: TagMap, seen: dict[str, Sighting], expected: Scene | None, temp
         order = [o.name for o in objects]
     else:
         order = []
-    for spec in tags.tags.values():
-        if spec.object in seen and spec.object not in order:
-            objects.append(replace(template(spec), pose=seen[spec.object].pose))
+    for name in tags.objects:
+        if name in seen and name not in order:
+            objects.append(replace(template(name), pose=seen[name].pose))
     if expected is None:
         return Scene(tuple(objects))
     return expected.with_objects(objects)
@@ -238,19 +284,26 @@ def _checked(obs: Observation, keep_missing: bool) -> Scene:
 
 
 class Perceiver:
-    """A camera bound to its calibration: `perceiver(expected) -> Scene`, the hook the Franka executor
+    """Cameras bound to their calibrations: `perceiver(expected) -> Scene`, the hook the Franka executor
     calls after each step and the re-planning loop before each re-plan. `last` keeps the last Observation."""
 
-    def __init__(self, source, camera: CameraCalibration, tags: TagMap | None = None, *, keep_missing: bool = False):
-        self.source, self.camera, self.tags, self.keep_missing = source, camera, tags or TagMap.load(), keep_missing
+    def __init__(self, views: Sequence[tuple[object, CameraCalibration]], tags: TagMap | None = None, *, keep_missing: bool = False):
+        """`views`: (image source, its camera's calibration) for each camera; a source has `read()`."""
+        if not views:
+            raise PerceptionError("a perceiver needs at least one camera")
+        self.views, self.tags, self.keep_missing = list(views), tags or TagMap.load(), keep_missing
         self.last: Observation | None = None
 
     def observe(self, expected: Scene | None = None) -> Observation:
-        self.last = observe(self.source.read(), self.camera, self.tags, expected)
+        self.last = observe_views([(source.read(), camera) for source, camera in self.views], self.tags, expected)
         return self.last
 
     def __call__(self, expected: Scene | None = None) -> Scene:
         return _checked(self.observe(expected), self.keep_missing)
+
+    def close(self) -> None:
+        for source, _ in self.views:
+            source.close()
 
 
 PerceiveFn = Callable[[Scene], Scene]

@@ -136,9 +136,8 @@ class SyntheticCamera:
         self._bodies = []
         for o in scene.objects:
             self._bodies.append(self._body(O.parts(o.kind, o.size), o.color, o.pose))
-            spec = self.tags.for_object(o.name)
-            if spec is not None and o.name not in hide_tags:
-                self._bodies.append(self._tag(spec.id, spec.size, o.pose * spec.offset))
+            if o.name not in hide_tags:
+                self._bodies += [self._tag(spec.id, spec.size, o.pose * spec.offset) for spec in self.tags.of(o.name)]
         if arm_at is not None:  # the joints the PyBullet Panda's IK gives for this tool pose, from home
             pb.resetBasePositionAndOrientation(self._robot, [0, 0, 0], [0, 0, 0, 1], physicsClientId=self.c)
             self._panda.reset(HOME_JOINTS, scene.gripper)

@@ -1,17 +1,20 @@
 """Where images come from: a file, an OpenCV camera, or an Intel RealSense (optional extra).
 
 Every source has `read() -> BGR uint8 image` and `close()`. `open_source("PATH" | "opencv:N" |
-"realsense")` picks one from a string, as the command line takes it.
+"realsense")` picks one from a string, as the command line takes it; `open_perceiver` binds one
+source to each camera of a calibration file, in the file's order.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from gsc.perception.reconstruct import PerceptionError
+from gsc.perception.calibration import TagMap, load_cameras
+from gsc.perception.reconstruct import PerceptionError, Perceiver
 
 WARMUP_FRAMES = 5  # auto exposure settles over the first frames
 
@@ -113,3 +116,16 @@ def open_source(spec: str, width: int = 640, height: int = 480):
     if spec == "realsense" or spec.startswith("realsense:"):
         return RealSenseCamera(width, height, serial=spec.split(":", 1)[1] if ":" in spec else None)
     return ImageFile(spec)
+
+
+def open_perceiver(specs: str | Sequence[str], calib: str | Path, tags: str | Path, *, keep_missing: bool = False) -> Perceiver:
+    """A perceiver over the cameras of the calibration file `calib`, the i-th reading from `specs[i]` (one
+    string: the one camera's source)."""
+    specs = (specs,) if isinstance(specs, str) else tuple(specs)
+    cameras = load_cameras(calib)
+    if len(specs) != len(cameras):
+        names = ", ".join(c.name for c in cameras)
+        raise PerceptionError(f"{len(specs)} image source(s) for the {len(cameras)} camera(s) of {calib} ({names}): "
+                              "give one source per camera, in the file's order")
+    return Perceiver([(open_source(spec, c.width, c.height), c) for spec, c in zip(specs, cameras)], TagMap.load(tags),
+                     keep_missing=keep_missing)
