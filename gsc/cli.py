@@ -251,6 +251,15 @@ def _bench_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_perception(args: argparse.Namespace) -> int:
+    from gsc.eval.bench_perception import BenchPerceptionConfig, run_bench_perception
+
+    given = {"seed": args.seed, "cameras": args.cameras, "tags": args.tags}
+    config = BenchPerceptionConfig(scenes=args.scenes, calibration=args.calib, **{k: v for k, v in given.items() if v is not None})
+    _write_json(args.json, run_bench_perception(config))
+    return 0
+
+
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a planner on a task in the simulator")
     p.add_argument("--task", default=None, help="one of the ten tasks or heldout/NAME")
@@ -310,6 +319,14 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     bp.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     bp.add_argument("--models", default=None)
     bp.set_defaults(func=_bench_plan)
+    bq = bench.add_parser("perception", help="every task's start scene seen by the cameras, clean and degraded")
+    bq.add_argument("--json", default=None)
+    bq.add_argument("--scenes", type=int, default=100, help="scene i is task i mod 10 (default 100)")
+    bq.add_argument("--seed", type=int, default=None, help="the first scene seed (default 70000)")
+    bq.add_argument("--cameras", default=None, help="camera calibration JSON, one camera or several (default: the shipped overhead one)")
+    bq.add_argument("--tags", default=None, help="tag map JSON (default: the shipped one)")
+    bq.add_argument("--calib", default=None, help="robot calibration JSON (its perception pose)")
+    bq.set_defaults(func=_bench_perception)
 
 
 # --- gsc toy ------------------------------------------------------------------------------------
