@@ -23,6 +23,7 @@ import viser
 
 from gsc.export import chain_glb, chain_scenes, scene_glb
 from gsc.models.library import SkillLibrary
+from gsc.perception.calibration import DEFAULT_CAMERA, DEFAULT_TAG_MAP, CalibrationError, TagMap, load_cameras
 from gsc.planning.planner import PRESETS, PlanningError, PlanParams
 from gsc.session import SessionError, check_name
 from gsc.world.layout import SamplingError
@@ -41,6 +42,7 @@ from studio.evaluate_panel import EvaluatePanel, Evaluator
 from studio.export import animation_html
 from studio.failures import FailurePanel, FailureView
 from studio.goal_panel import GoalPanel
+from studio.look import Look
 from studio.params_panel import ConstraintsPanel, ParamsPanel
 from studio.placement import PlacementError, place, settled, yaw_of_gizmo
 from studio.plan_panel import PlanBar
@@ -68,10 +70,13 @@ class Studio:
         tasks_root: str | Path = "tasks",
         executor_factory: ExecutorFactory | None = None,
         robot_factory: RobotFactory = franka_backend,
+        camera_calib: str | Path = DEFAULT_CAMERA,
+        tag_map: str | Path = DEFAULT_TAG_MAP,
     ):
         """`library`: the skill models; `task` a task's name or a Task (from a file); `preset` the planner it
         opens with; task files are saved into `tasks_root`; `executor_factory(on_frame)` makes the Simulate
-        executor (default: a SimExecutor in a world of its own); `robot_factory(address)` the Send-to-robot backend."""
+        executor (default: a SimExecutor in a world of its own); `robot_factory(address)` the Send-to-robot backend;
+        `camera_calib` and `tag_map` the files the Robot panel's Look perceives with."""
         self.server, self.library = server, library
         self.sessions_root, self.tasks_root = Path(sessions_root), Path(tasks_root)
         self.lock = threading.RLock()
@@ -90,6 +95,7 @@ class Studio:
         self.view = SceneView(server, on_release=self.release)
         self.chain_view = ChainView(server.scene)
         self.failure_view = FailureView(server.scene)
+        self.look = Look(self, camera_calib, tag_map)
         self.evaluator = Evaluator(self)
         gui = server.gui
         gui.add_markdown("**GSC Studio**: generative skill chaining")
@@ -137,6 +143,7 @@ class Studio:
                 panel.refresh()
             self._draw_chain()
             self.failure_view.draw(self.state.failure)
+            self.look.view.draw(self.look.current())
 
     def refuse(self, client, what: str, why: str | None) -> bool:
         """If there is a `why`, tell the browser that asked and put back what it changed."""
@@ -246,6 +253,16 @@ class Studio:
                 self.notify(client, "Skeleton", str(e).strip("'\""), error=True)
                 return self.refresh()
             self._problem_changed()
+
+    def set_scene(self, scene, client=None, what: str = "change the scene") -> bool:
+        """Put `scene` (settled in the world) in place of the one being edited: an earlier plan no longer applies."""
+        with self.lock:
+            if self.refuse_if_busy(client, what):
+                return False
+            S.set_scene(self.state, settled(self.world, scene))
+            self.state.start_scene = None
+            self._problem_changed()
+            return True
 
     def set_draggable(self, on: bool) -> None:
         with self.lock:
@@ -529,6 +546,10 @@ def main(argv=None) -> int:
     which.add_argument("--task-file", default=None, help="open on the task in this task file")
     parser.add_argument("--preset", default="full", choices=list(PRESETS), help="the planner it opens with (default: full)")
     parser.add_argument("--seed", type=int, default=0, help="the opening scene's sampling seed")
+    parser.add_argument("--camera-calib", default=str(DEFAULT_CAMERA),
+                        help="the camera calibration (one camera or several) the Robot panel's Look perceives with "
+                        "(default: the shipped overhead camera)")
+    parser.add_argument("--tags", default=str(DEFAULT_TAG_MAP), help="the AprilTag-to-object map (default: the shipped one)")
     parser.add_argument("--untrained", action="store_true", help="small untrained networks instead of the models (a demo of the UI)")
     args = parser.parse_args(argv)
     task: str | Task = args.task
@@ -543,6 +564,12 @@ def main(argv=None) -> int:
         except TaskError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+    try:
+        load_cameras(args.camera_calib)
+        TagMap.load(args.tags)
+    except CalibrationError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         token = auth.choose_token(args.host, args.token)
     except ValueError as e:
@@ -564,7 +591,7 @@ def main(argv=None) -> int:
         served = auth.open_server(args.host, args.port, token)
     server = served.server
     studio = Studio(server, library, task=task, seed=args.seed, preset=args.preset, sessions_root=args.sessions,
-                    tasks_root=args.tasks)
+                    tasks_root=args.tasks, camera_calib=args.camera_calib, tag_map=args.tags)
     print(f"GSC Studio on {served.url}  (task {studio.state.task}, seed {args.seed}, "
           f"preset {args.preset}, models in {library.precision}; Ctrl-C to stop)", flush=True)
     try:

@@ -10,6 +10,7 @@ import contextlib
 import faulthandler
 import io
 import os
+import re
 import shutil
 import time
 
@@ -77,8 +78,9 @@ def choose(page, label: str, option: str) -> None:
 
 
 def text_box(page, label: str):
-    """The text box in the row labelled `label` (viser ties no label to a text box, so `get_by_label` misses it)."""
-    row = page.locator("label", has_text=label).first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+    """The text box in the row labelled exactly `label` (viser ties no label to a text box, so `get_by_label`
+    misses it; and a label that only contains it, such as viser's own "Log Camera to Console", is not it)."""
+    row = page.locator("label", has_text=re.compile(rf"^\s*{re.escape(label)}\s*$")).first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
     return row.locator("input").first
 
 

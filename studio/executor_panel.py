@@ -2,7 +2,8 @@
 step's outcome listed), and Send to robot through a robot backend.
 
 Both go through the one executor interface (`gsc.execution.base.Executor`). Nothing moves a robot
-without an address typed in, a connected and armed backend, and a confirmation in a dialog; the
+without an address typed in, a connected and armed backend, a confirmation in a dialog and, when a
+Camera is named, a Look that saw every object where the plan has it (`studio.look`); the
 browser that armed it is the only one that may act here until its run ends (`studio.control`),
 the others may press Stop.
 """
@@ -84,6 +85,12 @@ class ExecutorPanel:
             self.connect = gui.add_button("Connect")
             self.armed = gui.add_checkbox("Armed", False, disabled=True, hint="An arming lasts one run")
             self.robot_speed = gui.add_slider("Robot speed factor", 0.05, 1.0, 0.05, 0.2)
+            self.camera = gui.add_text("Camera", "", hint="An image file, opencv:N or realsense (one per camera, comma-separated): Send to robot then waits for "
+                                       "a Look that sees the plan's scene (empty: the scene is trusted unseen)")
+            self.look = gui.add_button("Look", hint="Perceive the scene the chosen plan starts from and compare it with the plan's")
+            self.perceived = gui.add_markdown("")
+            self.use_perceived = gui.add_button("Use the perceived scene", disabled=True,
+                                                hint="Make what the camera saw the scene, to plan from it")
             self.send = gui.add_button("Send to robot", color="orange", disabled=True)
             self.stop_robot = gui.add_button("Stop robot", color="red", disabled=True)
             self.robot_status = gui.add_markdown("*Not connected.*")
@@ -96,6 +103,9 @@ class ExecutorPanel:
         self.connect.on_click(on(lambda e: runs.connect(self.address.value, e.client)))
         self.armed.on_update(on(lambda e: runs.arm(bool(self.armed.value), e.client)))
         self.robot_speed.on_update(on(lambda e: runs.set_value("robot_speed", float(self.robot_speed.value), e.client)))
+        self.camera.on_update(on(lambda e: studio.look.set_camera(self.camera.value, e.client)))
+        self.look.on_click(on(lambda e: studio.look.look(e.client)))
+        self.use_perceived.on_click(on(lambda e: studio.look.use_perceived(e.client)))
         self.send.on_click(on(lambda e: runs.request_send(e.client)))
         self.stop_robot.on_click(on(lambda e: runs.stop()))
 
@@ -114,7 +124,13 @@ class ExecutorPanel:
         self.armed.disabled = robot is None
         if self.armed.value != runs.robot_armed:
             self.armed.value = runs.robot_armed
-        self.send.disabled = robot is None or not runs.robot_armed or running is not None
+        look = studio.look
+        if self.camera.value != look.spec:
+            self.camera.value = look.spec
+        self.look.disabled = look.looking or running == "robot run"
+        self.use_perceived.disabled = not look.usable() or running is not None or runs.control.held
+        self.perceived.content = look.markdown()
+        self.send.disabled = robot is None or not runs.robot_armed or running is not None or look.refusal() is not None
         if robot is None:
             self.robot_status.content = "*Not connected.*"
         else:

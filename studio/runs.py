@@ -62,6 +62,7 @@ class Runs:
         with st.lock, st.quiet:
             st.executor_panel.refresh()
             st.plan_bar.refresh()
+            st.look.view.draw(st.look.current())  # (a robot run makes the last Look stale)
 
     # --- who may act --------------------------------------------------------------------------
 
@@ -274,6 +275,8 @@ class Runs:
                 why = "the robot is not armed"
             elif st.jobs.busy:
                 why = f"{st.jobs.busy} is running"
+            else:
+                why = st.look.refusal()
             if why:
                 st.notify(client, "Cannot send to the robot", why, error=True)
                 return
@@ -288,6 +291,10 @@ class Runs:
             if not self._pending_send or self.robot is None or not self.robot_armed:
                 return None
             self._pending_send = False
+            waits = st.look.refusal()  # (the Camera field or the plan may have changed since the dialog opened)
+            if waits is not None:
+                st.notify(client, "Cannot send to the robot", waits, error=True)
+                return None
             plan, robot = S.chosen(st.state), self.robot
             if hasattr(robot, "speed"):
                 robot.speed = float(self.robot_speed)
@@ -297,6 +304,7 @@ class Runs:
                 st.notify(client, "Send refused", str(e), error=True)
                 return None
             self.reports, st.state.failure = [], None
+            st.look.forget()  # the run moves things: the camera must look again before the next one
             st.status = f"Running the plan on the robot at {self.robot_address}..."
             self.refresh()
             return job

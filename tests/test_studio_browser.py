@@ -2,7 +2,8 @@
 and a task file made and opened again, several browsers on one state, a browser that leaves mid-plan,
 an evaluation that outlives its browser and opens a trial, a failed simulation marked in the scene, the
 view buttons, a glTF file downloaded and read back, and a shipped hook session sent to the robot
-(franky-sim) and run to the end; and behind its token: a browser without it gets nothing, and of two
+(franky-sim) and run to the end, the Robot panel's Look at a synthetic camera image naming what it
+misses and holding Send back; and behind its token: a browser without it gets nothing, and of two
 browsers with it the one that arms the robot is the only one that can send, while the other can still
 stop the run."""
 
@@ -357,6 +358,74 @@ def test_a_shipped_hook_session_is_sent_to_the_robot_and_runs_to_the_end(studio,
                 s.runs.robot, s.runs.robot_armed = None, False
     finally:
         page.close()
+
+
+class FakeRobot:
+    """A robot backend that connects and arms (nothing here runs on it)."""
+
+    name = "fake"
+
+    def connect(self):
+        pass
+
+    def arm(self):
+        pass
+
+    def disarm(self):
+        pass
+
+
+def test_the_robot_panel_looks_before_sending_and_names_what_the_camera_misses(studio, browser, tmp_path):
+    import cv2
+
+    from gsc.execution.safety import RobotCalibration
+    from gsc.perception.calibration import DEFAULT_CAMERA, DEFAULT_TAG_MAP, CameraCalibration, TagMap
+    from gsc.perception.render import SyntheticCamera
+
+    s = studio
+    assert s.jobs.wait(60)
+    quick(s)
+    s.select_task("hook_reach/1", 0)  # (its objects are all in the overhead camera's view, the arm at the perception pose)
+    s.plan()
+    assert s.jobs.wait(60) and s.state.plan is not None, s.log
+    scene = s.state.plan.scene
+    with SyntheticCamera(CameraCalibration.load(DEFAULT_CAMERA), TagMap.load(DEFAULT_TAG_MAP)) as camera:
+        for file, hide in (("all.png", ()), ("no_hook.png", ("hook",))):
+            cv2.imwrite(str(tmp_path / file), camera.render(scene, hide_tags=hide, arm_at=RobotCalibration().perception_pose))
+    s.runs.robot_factory = lambda address: FakeRobot()
+    s.runs.connect("fake-robot")
+    try:
+        with studio_page(s, browser) as page:
+            page.get_by_role("tab", name="Run").click()
+            page.get_by_text("Robot", exact=True).first.click()  # unfold the Robot folder
+            page.get_by_label("Armed").check()
+            B.wait_for(lambda: s.runs.control.held, 60, "the robot to be armed")
+            send = page.get_by_role("button", name="Send to robot")
+            B.wait_for(send.is_enabled, 60, "Send to robot to open (no camera: the scene is trusted unseen)")
+            page.get_by_text("the plan's scene is trusted unseen").first.wait_for(timeout=60_000)
+
+            B.text_box(page, "Camera").fill(str(tmp_path / "all.png"))
+            B.wait_for(lambda: s.look.spec == str(tmp_path / "all.png"), 60, "the camera to arrive")
+            B.wait_for(send.is_disabled, 60, "Send to robot to wait for a Look")
+            page.get_by_role("button", name="Look", exact=True).click()
+            page.get_by_text("The camera sees the plan's scene").first.wait_for(timeout=60_000)
+            for name in scene.names:
+                page.get_by_text(re.compile(rf"{name} seen, \d+\.\d cm from the plan's pose")).first.wait_for(timeout=30_000)
+            assert set(s.look.view.nodes) == set(scene.names)  # a ghost of each at its perceived pose
+            assert all(h.name == f"/perceived/{n}" for n, h in s.look.view.nodes.items())
+            B.wait_for(send.is_enabled, 60, "Send to robot to open")
+
+            B.text_box(page, "Camera").fill(str(tmp_path / "no_hook.png"))
+            B.wait_for(lambda: s.look.spec == str(tmp_path / "no_hook.png"), 60, "the second image to arrive")
+            page.get_by_role("button", name="Look", exact=True).click()
+            page.get_by_text("NOT SEEN").first.wait_for(timeout=60_000)
+            page.get_by_text(re.compile(r"hook NOT SEEN: its tag \(id \d+\) not visible")).first.wait_for(timeout=30_000)
+            assert set(s.look.view.nodes) == set(scene.names) - {"hook"} and s.executor_panel.send.disabled
+            B.wait_for(send.is_disabled, 60, "Send to robot to stay closed")
+    finally:
+        s.runs.arm(False)
+        s.look.set_camera("")
+        s.runs.robot, s.runs.robot_armed = None, False
 
 
 def test_a_browser_without_the_token_gets_no_panel_and_no_scene(gated, browser, caplog):
