@@ -200,7 +200,7 @@ def run_bench_perception(config: BenchPerceptionConfig = BenchPerceptionConfig()
             clean = perceive("clean", clean_images)
             for name, degrade in DEGRADATIONS.items():
                 perceive(name, [degrade(image, rng) for image in clean_images])
-            target = scene.objects[i % len(scene.objects)].name
+            target = scene.objects[int(rng.integers(len(scene.objects)))].name  # whose tag is covered
             if target in clean.seen:
                 obs = perceive("covered", _covered(clean_images, clean, target))
                 covered[target][0] += 1
