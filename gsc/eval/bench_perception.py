@@ -6,7 +6,8 @@ perception pose and, once more, at the task's start joints; the perception-pose 
 degraded (sensor noise, defocus blur, JPEG, dim light, a quarter of one tag covered). Each set of
 views is perceived as the executor does (`observe_views` with the planned scene as `expected`), and
 per condition the bench reports the fraction of objects seen (overall, per task, per object), the
-position and yaw error of those seen (mean, 95th percentile, max), how many stand on a wrong support
+position and yaw error of those seen (mean, 95th percentile, max), the gap between a tag's PnP
+height and the height its support implies (what tells the table from the rack), how many stand on a wrong support
 or on one assumed from the expected scene, and which were reported ambiguous.
 """
 
@@ -106,6 +107,7 @@ class _Tally:
         self.task_seen, self.task_total = Counter(), Counter()
         self.position_m: list[float] = []
         self.yaw_rad: list[float] = []
+        self.height_m: list[float] = []  # |a tag's PnP height minus its support's|, what support is told by
         self.wrong_support: list[str] = []
         self.assumed_support = 0
         self.ambiguous = Counter()
@@ -125,6 +127,7 @@ class _Tally:
             got = obs.seen[o.name].pose
             self.position_m.append(float(np.linalg.norm(got.p - o.pose.p)))
             self.yaw_rad.append(abs(wrap_angle(got.yaw - o.pose.yaw)))
+            self.height_m.append(abs(obs.seen[o.name].height_error))
             if abs(got.p[2] - o.pose.p[2]) > WRONG_SUPPORT_M:
                 self.wrong_support.append(f"{label}: {o.name}")
             self.assumed_support += o.name in obs.assumed
@@ -137,6 +140,7 @@ class _Tally:
             "per_object": {n: round(self.seen[n] / self.total[n], 4) for n in sorted(self.total)},
             "position_mm": _spread(np.asarray(self.position_m) * 1000.0),
             "yaw_deg": _spread(np.degrees(self.yaw_rad)),
+            "tag_height_error_mm": _spread(np.asarray(self.height_m) * 1000.0),
             "wrong_support": len(self.wrong_support), "wrong_support_cases": self.wrong_support[:20],
             "assumed_support": self.assumed_support,
             "ambiguous": dict(sorted(self.ambiguous.items())),
