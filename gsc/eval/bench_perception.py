@@ -6,9 +6,9 @@ perception pose and, once more, at the task's start joints; the perception-pose 
 degraded (sensor noise, defocus blur, JPEG, dim light, a quarter of one tag covered). Each set of
 views is perceived as the executor does (`observe_views` with the planned scene as `expected`), and
 per condition the bench reports the fraction of objects seen (overall, per task, per object), the
-position and yaw error of those seen (mean, 95th percentile, max), the gap between a tag's PnP
-height and the height its support implies (what tells the table from the rack), how many stand on a wrong support
-or on one assumed from the expected scene, and which were reported ambiguous.
+position and yaw error of those seen (mean, 95th percentile, max), the gap between a tag's PnP height
+and the height its support implies (what tells the table from the rack), how many stand on a wrong
+support or on one assumed from the expected scene, and which were reported ambiguous.
 """
 
 from __future__ import annotations
@@ -181,6 +181,7 @@ def _covered(images: list[np.ndarray], clean: Observation, name: str) -> list[np
 
 
 def run_bench_perception(config: BenchPerceptionConfig = BenchPerceptionConfig(), progress: bool = True) -> dict:
+    commit = git_commit()  # (read first: the tree may change while it runs)
     cameras, tags = load_cameras(config.cameras), TagMap.load(config.tags)
     look_from = RobotCalibration.load(config.calibration or DEFAULT_CALIBRATION).perception_pose
     tally = {c: _Tally() for c in CONDITIONS}
@@ -218,5 +219,5 @@ def run_bench_perception(config: BenchPerceptionConfig = BenchPerceptionConfig()
     report["targets"] = targets(report["conditions"])
     report["config"] = {"scenes": config.scenes, "seed": config.seed, "cameras": [c.name for c in cameras],
                         "camera_file": config.cameras, "perception_pose": look_from.to_json(), "cpu": cpu_model(),
-                        "commit": git_commit(), "date": datetime.date.today().isoformat()}
+                        "commit": commit, "date": datetime.date.today().isoformat()}
     return report
