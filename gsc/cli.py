@@ -16,6 +16,7 @@ LOOP_MODES = ("replan", "open", "blind")  # gsc.eval.evaluate.LOOP_MODES, for th
 PRECISION_HELP = "the score networks' (default: bf16 where the CPU has native bf16, else fp32)"
 PRESETS = ("full", "paper")  # the keys of gsc.planning.planner.PRESETS
 SPLITS = ("dev", "test")  # the keys of gsc.eval.evaluate.SPLITS
+PLANNERS = ("gsc", "random_cem", "policy_cem", "policy_shooting", "oracle")  # gsc.eval.evaluate.PLANNERS
 
 
 class UsageError(ValueError):
@@ -264,7 +265,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a planner on a task in the simulator")
     p.add_argument("--task", default=None, help="one of the ten tasks or heldout/NAME")
     p.add_argument("--task-file", default=None, help="a task file (assets/tasks/*.json has the ten)")
-    p.add_argument("--planner", default="gsc", choices=["gsc", "random_cem", "policy_cem", "oracle"])
+    p.add_argument("--planner", default="gsc", choices=PLANNERS)
     p.add_argument("--preset", default="full", choices=PRESETS, help="GSC's settings (default full); --plan goes on top")
     p.add_argument("--split", default=None, choices=SPLITS, help="dev (seed 0, the default) or test (report only)")
     p.add_argument("--trials", type=int, default=100)

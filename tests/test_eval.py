@@ -20,7 +20,7 @@ from gsc.eval.report import build, markdown
 TINY = {"candidates": 4, "steps": 3, "refine": 0, "rounds": 1}  # the full preset's steps, cheaply
 
 
-@pytest.mark.parametrize("planner", ["gsc", "random_cem", "policy_cem", "oracle"])
+@pytest.mark.parametrize("planner", ["gsc", "random_cem", "policy_cem", "policy_shooting", "oracle"])
 def test_two_trial_evaluation(tmp_path, tiny_models, planner):
     out = tmp_path / "hook_reach_1" / f"{planner}.json"
     config = EvalConfig(task="hook_reach/1", planner=planner, trials=2, seed=0, out=str(out), models=str(tiny_models),

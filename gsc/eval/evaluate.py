@@ -10,7 +10,8 @@ Planners:
 - `gsc`: the GSC planner with a preset (`PlanParams.preset`: `paper` or `full`) and `plan` on top.
   Its top-ranked candidate executed once is the single-shot result (the headline number);
   `best_of` top candidates tried in turn from the same start give best-of-k, reported separately.
-- `random_cem`, `policy_cem`: the CEM baselines (gsc.planning.cem).
+- `random_cem`, `policy_cem`: the CEM baselines (gsc.planning.cem); `policy_shooting`: Policy CEM's
+  prior alone, no search (their floor).
 - `oracle`: the scripted oracle with simulator access (gsc.world.oracle), the upper reference.
 
 With `out`, every finished trial is appended to `OUT.partial.jsonl` as it ends; run again with the
@@ -45,7 +46,7 @@ from gsc.world.primitives import PRIMITIVES, failure_cause
 from gsc.world.sim import TableWorld
 from gsc.world.tasks import Task, get, load_task, read_task, sample_scene
 
-PLANNERS = ("gsc", "random_cem", "policy_cem", "oracle")
+PLANNERS = ("gsc", "random_cem", "policy_cem", "policy_shooting", "oracle")
 LOOP_MODES = ("replan", "open", "blind")  # gsc.planning.closed_loop.MODES, which comes with the planner
 # dev: the trials the planner was developed on. test: drawn on 2026-12-22 from a seed no run had
 # used; for reporting only (docs/results/README.md).
@@ -118,7 +119,7 @@ class EvalConfig:
 
         try:
             return CEMParams(prior="random" if self.planner == "random_cem" else "policy", **self.cem)
-        except TypeError as e:
+        except (TypeError, ValueError) as e:
             raise EvalError(f"bad CEM parameters: {e}") from None
 
 
@@ -198,9 +199,10 @@ def run_trial(job: tuple[EvalConfig, int], library: SkillLibrary | None = None) 
 
             p = plan(scene, task.skeleton, config.params(), generator, library)
         else:
-            from gsc.planning.cem import cem_plan
+            from gsc.planning.cem import cem_plan, policy_shooting
 
-            p = cem_plan(scene, task.skeleton, config.cem_params(), generator, library)
+            baseline = policy_shooting if config.planner == "policy_shooting" else cem_plan
+            p = baseline(scene, task.skeleton, config.cem_params(), generator, library)
         record["planning_s"] = time.perf_counter() - start
         record["scores"] = [float(v) for v in p.scores]
         record["score"] = p.score
