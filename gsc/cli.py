@@ -139,7 +139,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help="place: train the score network on the successes whose hand kept M metres from anything reaching up to it")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--parts", default=None, help="retrain only these of q,dynamics (default: all three models)")
+    p.add_argument("--parts", default=None, help="retrain only these of q,qa,dynamics, comma-separated (default: every model)")
     p.set_defaults(func=_train)
 
 
@@ -252,6 +252,15 @@ def _bench_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_planners(args: argparse.Namespace) -> int:
+    from gsc.eval.bench_planners import BenchPlannersConfig, run_bench_planners
+
+    config = BenchPlannersConfig(task=args.task, planners=_names(args.planners), plans=args.plans, threads=args.threads,
+                                 cem=_json_arg(args.cem, "--cem"), models=args.models, precision=args.precision)
+    _write_json(args.json, run_bench_planners(config))
+    return 0
+
+
 def _bench_perception(args: argparse.Namespace) -> int:
     from gsc.eval.bench_perception import BenchPerceptionConfig, run_bench_perception
 
@@ -320,6 +329,17 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     bp.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
     bp.add_argument("--models", default=None)
     bp.set_defaults(func=_bench_plan)
+    bl = bench.add_parser("planners", help="GSC presets and the CEM baselines planning the same scenes, seconds per plan and ratios")
+    bl.add_argument("--json", default=None)
+    bl.add_argument("--task", default="constrained_packing/3", help="the task planned (default: an eight-link one)")
+    bl.add_argument("--planners", default="gsc_full,gsc_paper,policy_cem",
+                    help="comma-separated: gsc_PRESET, policy_cem, random_cem, policy_shooting")
+    bl.add_argument("--plans", type=int, default=3, help="plans per planner (the dev split's first scenes)")
+    bl.add_argument("--threads", type=int, default=2)
+    bl.add_argument("--cem", default=None, help="CEM parameters as JSON (as gsc eval --cem)")
+    bl.add_argument("--precision", default=None, choices=PRECISIONS, help=PRECISION_HELP)
+    bl.add_argument("--models", default=None)
+    bl.set_defaults(func=_bench_planners)
     bq = bench.add_parser("perception", help="every task's start scene seen by the cameras, clean and degraded")
     bq.add_argument("--json", default=None)
     bq.add_argument("--scenes", type=int, default=100, help="scene i is task i mod 10 (default 100)")

@@ -33,12 +33,16 @@ def test_two_trial_evaluation(tmp_path, tiny_models, planner):
         assert r["success"] or r["reason"]
     if planner == "gsc":
         assert all(1 <= r["attempts"] <= 2 for r in report["trials"]) and "best_of_k_success" in summary
+    if planner != "oracle":  # every planner's plans are diagnosed alike
         steps = len(get("hook_reach/1").skeleton)
         for r in report["trials"]:  # one error per step that succeeded, from the predicted states to the reached ones
             done = steps if r["failed_step"] is None else r["failed_step"] - 1
             assert len(r["prediction_error_cm"]) == done and all(e >= 0.0 for e in r["prediction_error_cm"])
             assert isinstance(r["predicted_goal"], bool)
         assert 0.0 <= summary["predicted_goal"] <= 1.0
+        assert summary["predicted_success_mean"] == pytest.approx(sum(r["score"] for r in report["trials"]) / 2)
+        longest = max(len(r["prediction_error_cm"]) for r in report["trials"])
+        assert len(summary["prediction_error_cm_by_step"]) == longest
     saved = json.loads(out.read_text())
     assert saved["summary"] == summary and summary["split"] == "dev" and summary["seed"] == 0
     assert saved["config"]["task_spec"] == get("hook_reach/1").to_json()

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 
 import pytest
 import torch
@@ -11,7 +12,7 @@ from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import auroc
 from gsc.models.dit import JOINT, S_IN, S_OUT, ScoreNet, ScoreNetConfig
-from gsc.models.library import load_classifier, load_skill_model
+from gsc.models.library import load_classifier, load_critic, load_skill_model
 from gsc.models.skill import loss_weights, static_known, training_masks, untouched_rows
 from gsc.models.train import TrainConfig, starting_net, train
 from gsc.world import encoding as E
@@ -31,10 +32,34 @@ def test_tiny_training_run_learns(trained):
     log = json.loads((cfg.directory / "train_log.json").read_text())
     score = log["score"]["train"]
     assert score[-1] < 0.8 * score[0], score
-    for name in ("score.safetensors", "score.json", "q.safetensors", "q.json", "loss.png", "card.md"):
+    for name in ("score.safetensors", "score.json", "q.safetensors", "q.json", "qa.safetensors", "qa.json", "loss.png", "card.md"):
         assert (cfg.directory / name).exists(), name
     assert "held-out accuracy" in (cfg.directory / "card.md").read_text().lower()
     assert 0.0 <= report["held_out_accuracy"] <= 1.0
+    assert set(log["qa"]) >= {"train", "held_out"} and log["qa"]["train"][-1] < log["qa"]["train"][0]
+
+
+def test_q_of_the_action_loads_scores_and_is_retrained_alone_with_its_card_line(trained, tmp_path):
+    cfg, report = trained
+    critic = load_critic("pick", cfg.out)
+    s, a = torch.zeros(3, E.STATE_DIM), torch.rand(3, 4) * 2 - 1
+    q = critic(s, a)
+    assert q.shape == (3,) and bool(((q > 0) & (q < 1)).all())
+    assert torch.allclose(torch.sigmoid(critic.logits(s, a)), q)
+    card = (cfg.directory / "card.md").read_text()
+    assert f"AUROC {report['qa']['held_out_auroc']:.3f}" in card and "- Q(s, a) for the CEM baselines" in card
+    out = tmp_path / "models"
+    shutil.copytree(cfg.directory, out / "pick")
+    again = train(dataclasses.replace(cfg, out=str(out), parts=("qa",), q_steps=50), progress=False)
+    lines = (out / "pick" / "card.md").read_text().split("\n")
+    qa_lines = [line for line in lines if line.startswith("- Q(s, a)")]
+    assert len(qa_lines) == 1 and "--parts qa" in qa_lines[0] and f"AUROC {again['qa']['held_out_auroc']:.3f}" in qa_lines[0]
+    assert (out / "pick" / "score.safetensors").read_bytes() == (cfg.directory / "score.safetensors").read_bytes()
+    assert (out / "pick" / "q.safetensors").read_bytes() == (cfg.directory / "q.safetensors").read_bytes()
+    assert (out / "pick" / "qa.safetensors").read_bytes() != (cfg.directory / "qa.safetensors").read_bytes()
+    with pytest.raises(CheckpointError, match="kind"):  # a Q(s, s') checkpoint is not taken for a Q(s, a)
+        (out / "pick" / "qa.json").write_text((cfg.directory / "q.json").read_text())
+        load_critic("pick", out)
 
 
 def test_checkpoint_round_trip_is_exact(trained):

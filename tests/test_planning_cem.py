@@ -101,7 +101,7 @@ def test_the_search_ranks_by_the_logits_where_every_probability_rounds_to_one():
     ({"iterations": 0}, "iterations"), ({"elites": 0}, "elites"), ({"population": 0}, "population"),
     ({"population_per_dim": 0}, "population_per_dim"), ({"batch": 0}, "batch"), ({"prior": "uniform"}, "prior"),
     ({"elites": 11, "population": 10}, "elites"), ({"elites": 9, "population_per_dim": 2}, "elites"),
-    ({"iterations": 2.5}, "iterations"), ({"population": True}, "population"),
+    ({"iterations": 2.5}, "iterations"), ({"population": True}, "population"), ({"objective": "q"}, "objective"),
 ])
 def test_bad_parameters_are_refused_by_name(fields, name):
     with pytest.raises(ValueError, match=name) as e:
@@ -127,7 +127,7 @@ def test_the_command_line_offers_the_evaluation_planners():
 def test_both_baselines_run_on_the_shipped_models():
     from gsc.models.library import SkillLibrary
     from gsc.planning.cem import cem_plan, policy_actions, policy_shooting
-    from gsc.planning.problem import build
+    from gsc.planning.problem import build, row_dims
     from gsc.planning.rollout import rollout
     from gsc.world.tasks import get, sample_scene
 
@@ -148,3 +148,10 @@ def test_both_baselines_run_on_the_shipped_models():
     candidates = torch.rand(8, K, 4, generator=torch.Generator().manual_seed(1)) * 2 - 1
     (states, q), (same, logits) = rollout(problem, library, candidates), rollout(problem, library, candidates, logits=True)
     assert torch.equal(states, same) and torch.allclose(torch.sigmoid(logits), q)  # one rollout, two readings of Q
+    also, q_sa = rollout(problem, library, candidates, critic=True)  # the same states, each action judged where it is taken
+    assert torch.equal(also, states)
+    for k, step in enumerate(task.skeleton):
+        dims = torch.as_tensor(row_dims(problem.perms[k]))
+        assert torch.allclose(q_sa[:, k], library.critic(step.primitive)(states[:, k][:, dims], candidates[:, k]))
+    assert p.params.objective == "q_sa" and torch.allclose(torch.as_tensor(p.scores), rollout(
+        problem, library, torch.as_tensor(p.actions)[None], critic=True)[1][0].to(torch.float64).float(), atol=1e-6)

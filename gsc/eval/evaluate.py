@@ -194,19 +194,11 @@ def run_trial(job: tuple[EvalConfig, int], library: SkillLibrary | None = None) 
         generator = torch.Generator().manual_seed(seed)
         if config.closed_loop:
             return {**record, **_closed_loop_trial(config, task, scene, world, library, generator, seed, start)}
-        if config.planner == "gsc":
-            from gsc.planning.planner import plan
-
-            p = plan(scene, task.skeleton, config.params(), generator, library)
-        else:
-            from gsc.planning.cem import cem_plan, policy_shooting
-
-            baseline = policy_shooting if config.planner == "policy_shooting" else cem_plan
-            p = baseline(scene, task.skeleton, config.cem_params(), generator, library)
+        p = make_plan(config, task, scene, generator, library)
         record["planning_s"] = time.perf_counter() - start
         record["scores"] = [float(v) for v in p.scores]
         record["score"] = p.score
-        record.update(_execute(world, task, scene, p.skeleton, p.actions, p if config.planner == "gsc" else None))
+        record.update(_execute(world, task, scene, p.skeleton, p.actions, p))
         if config.planner == "gsc":
             record["chosen_checks"] = chosen_checks(p)
             attempts = [record["success"]]
@@ -218,6 +210,18 @@ def run_trial(job: tuple[EvalConfig, int], library: SkillLibrary | None = None) 
             record["attempts"] = len(attempts)
             record["candidate_scores"] = [float(np.prod(p.candidate_scores[j])) for j in p.ranking]
     return record
+
+
+def make_plan(config: EvalConfig, task, scene, generator: torch.Generator, library: SkillLibrary):
+    """The config's planner (not the oracle) run on the scene: GSC with its preset, or a CEM baseline."""
+    if config.planner == "gsc":
+        from gsc.planning.planner import plan
+
+        return plan(scene, task.skeleton, config.params(), generator, library)
+    from gsc.planning.cem import cem_plan, policy_shooting
+
+    baseline = policy_shooting if config.planner == "policy_shooting" else cem_plan
+    return baseline(scene, task.skeleton, config.cem_params(), generator, library)
 
 
 def chosen_checks(p) -> dict[str, float]:
@@ -265,9 +269,8 @@ def summarise(records: list[dict], config: EvalConfig) -> dict:
     if config.planner == "gsc" and not config.closed_loop:
         out["best_of_k_success"] = sum(r["best_of_k_success"] for r in records) / n
         out["best_of"] = config.best_of
-        errors = [np.mean(r["prediction_error_cm"]) for r in records if r["prediction_error_cm"]]
-        out["prediction_error_cm_mean"] = float(np.mean(errors)) if errors else None
-        out["predicted_goal"] = sum(r["predicted_goal"] for r in records) / n
+    if config.planner != "oracle" and not config.closed_loop:  # every planner's plan, diagnosed alike
+        out.update(plan_diagnostics(records))
     if config.closed_loop:
         out["closed_loop"], out["perturb_after"] = config.closed_loop, config.perturb_after
         out["replans_mean"] = float(np.mean([r["replans"] for r in records]))
@@ -278,6 +281,19 @@ def summarise(records: list[dict], config: EvalConfig) -> dict:
             failures[key] = failures.get(key, 0) + 1
     out["failures"] = dict(sorted(failures.items(), key=lambda kv: -kv[1]))
     return out
+
+
+def plan_diagnostics(records: list[dict]) -> dict:
+    """What the plans predicted beside what happened: the mean predicted success (the product of
+    the plan's Q), the mean prediction error (cm) over the steps that ran and per step, and how many
+    plans predicted their goal met."""
+    n, errors = len(records), [r["prediction_error_cm"] for r in records if r.get("prediction_error_cm")]
+    steps = max((len(e) for e in errors), default=0)
+    by_step = [[e[k] for e in errors if len(e) > k] for k in range(steps)]
+    return {"predicted_success_mean": float(np.mean([r["score"] for r in records])),
+            "prediction_error_cm_mean": float(np.mean([np.mean(e) for e in errors])) if errors else None,
+            "prediction_error_cm_by_step": [round(float(np.mean(v)), 2) for v in by_step],
+            "predicted_goal": sum(r.get("predicted_goal", False) for r in records) / n}
 
 
 def evaluate(config: EvalConfig, progress: bool = True, runner=None) -> dict:

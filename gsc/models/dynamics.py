@@ -11,6 +11,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from gsc.models.mlp import mlp
+
 
 @dataclass(frozen=True)
 class DynamicsConfig:
@@ -27,11 +29,7 @@ class DynamicsModel(nn.Module):
     def __init__(self, cfg: DynamicsConfig = DynamicsConfig()):
         super().__init__()
         self.cfg = cfg
-        dims = [cfg.state_dim + cfg.action_dim] + [cfg.hidden] * cfg.layers
-        layers: list[nn.Module] = []
-        for a, b in zip(dims[:-1], dims[1:]):
-            layers += [nn.Linear(a, b), nn.SiLU()]
-        self.mlp = nn.Sequential(*layers, nn.Linear(cfg.hidden, cfg.state_dim))
+        self.mlp = mlp(cfg.state_dim + cfg.action_dim, cfg.hidden, cfg.layers, cfg.state_dim)
 
     def forward(self, s: Tensor, a: Tensor) -> Tensor:
         """s (N, S) normalised, a (N, A) -> predicted s' (N, S), clipped into [-1, 1]."""

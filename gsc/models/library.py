@@ -12,7 +12,7 @@ import torch
 from gsc.diffusion.schedule import CosineSchedule
 from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
-from gsc.models.classifier import ClassifierConfig, SuccessClassifier
+from gsc.models.classifier import ActionClassifier, ActionClassifierConfig, ClassifierConfig, SuccessClassifier
 from gsc.models.dit import ScoreNet, ScoreNetConfig
 from gsc.models.dynamics import DynamicsConfig, DynamicsModel
 from gsc.models.skill import SkillModel
@@ -96,25 +96,39 @@ def load_dynamics(skill: str, root: str | Path | None = None) -> DynamicsModel:
     return _load_small(skill, "dynamics", "dynamics", DynamicsModel, DynamicsConfig, root)
 
 
+def load_critic(skill: str, root: str | Path | None = None) -> ActionClassifier:
+    return _load_small(skill, "qa", "critic", ActionClassifier, ActionClassifierConfig, root)
+
+
+BASELINE_PARTS = {"dynamics": load_dynamics, "qa": load_critic}  # what only the CEM baselines use, loaded on first use
+
+
 @dataclass
 class SkillLibrary:
-    """Every skill's score model and classifier."""
+    """Every skill's score model and classifier; the baselines' dynamics and Q(s, a) on first use."""
 
     models: dict[str, SkillModel]
     classifiers: dict[str, SuccessClassifier]
     root: Path | None
-    _dynamics: dict[str, DynamicsModel] | None = None
+    _baseline: dict[tuple[str, str], torch.nn.Module] | None = None  # (part, skill) -> model, as loaded or given
     precision: str = "fp32"  # the score networks' (a key of PRECISIONS)
 
     def dynamics(self, skill: str) -> DynamicsModel:
-        """The skill's learned dynamics (for the CEM baselines), loaded on first use."""
-        if self._dynamics is None:
-            self._dynamics = {}
-        if skill not in self._dynamics:
+        """The skill's learned dynamics s' = f(s, a) (for the CEM baselines)."""
+        return self._baseline_part("dynamics", skill)
+
+    def critic(self, skill: str) -> ActionClassifier:
+        """The skill's Q(s, a) (for the CEM baselines)."""
+        return self._baseline_part("qa", skill)
+
+    def _baseline_part(self, part: str, skill: str) -> torch.nn.Module:
+        if self._baseline is None:
+            self._baseline = {}
+        if (part, skill) not in self._baseline:
             if self.root is None:
-                raise CheckpointError(f"this skill library was built in memory without a dynamics model for {skill!r}")
-            self._dynamics[skill] = load_dynamics(skill, self.root)
-        return self._dynamics[skill]
+                raise CheckpointError(f"this skill library was built in memory without a {part} model for {skill!r}")
+            self._baseline[part, skill] = BASELINE_PARTS[part](skill, self.root)
+        return self._baseline[part, skill]
 
     @staticmethod
     def load(root: str | Path | None = None, skills=SKILLS, precision: str | None = None) -> "SkillLibrary":

@@ -1,9 +1,11 @@
-"""`gsc train --skill S`: the skill's score network (on its successes) and Q(s, s') (on everything).
+"""`gsc train --skill S`: the skill's score network (on its successes), Q(s, s'), and for the CEM
+baselines Q(s, a) and the dynamics model (on everything).
 
-Outputs in `OUT/SKILL/`: `score.safetensors` + `score.json` (EMA weights), `q.safetensors` +
-`q.json`, `loss.png`, `train_log.json` and `card.md` (data counts, training time, final losses,
-held-out metrics). Held-out data: every transition whose episode number falls in the last tenth
-modulo 10, so the split does not depend on the order shards were written in.
+Outputs in `OUT/SKILL/`: `score.safetensors` + `score.json` (EMA weights), `q.*`, `qa.*`,
+`dynamics.*`, `loss.png`, `train_log.json` and `card.md` (data counts, training time, final losses,
+held-out metrics); `--parts` retrains some of q, qa, dynamics (a Q(s, a) rewrites its line of the
+card). Held-out data: every transition whose episode number falls in the last tenth modulo 10, so
+the split does not depend on the order shards were written in.
 
 With `init` (a checkpoint root), the score network starts from that root's weights for the skill
 instead of from scratch (fine-tuning: a fresh warm-up and cosine schedule over `steps`); its
@@ -28,7 +30,7 @@ from gsc.data.dataset import TransitionDataset
 from gsc.diffusion.schedule import CosineSchedule
 from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
-from gsc.models.classifier import ClassifierConfig, SuccessClassifier, auroc
+from gsc.models.classifier import ActionClassifier, ActionClassifierConfig, ClassifierConfig, SuccessClassifier, auroc
 from gsc.models.dit import ScoreNet, ScoreNetConfig
 from gsc.models.dynamics import DynamicsConfig, DynamicsModel
 from gsc.models.library import load_skill_model
@@ -38,6 +40,7 @@ from gsc.world.primitives import PRIMITIVES
 
 HELD_OUT = 0.1
 Q_METRICS = ("held_out_accuracy", "held_out_auroc", "held_out_transitions", "held_out_success_fraction")
+PARTS = ("q", "qa", "dynamics", "score")  # "score" only with all the rest
 
 
 @dataclass(frozen=True)
@@ -57,7 +60,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     successes: int | None = None  # use the dataset prefix with this many successes (None: all shards)
-    parts: tuple[str, ...] = ("q", "dynamics", "score")  # which of the skill's models to train
+    parts: tuple[str, ...] = PARTS  # which of the skill's models to train
     eval_every: int = 500
     init: str | None = None  # checkpoint root: fine-tune the skill's score network from it
     min_hand_room: float | None = None  # place only: the score network learns from successes whose hand kept this far (m)
@@ -217,16 +220,21 @@ def held_out_loss(net, schedule, s, a, s2, moves, net_cfg, seed: int, repeats: i
     return float(np.mean(losses))
 
 
-def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool = True) -> tuple[SuccessClassifier, dict]:
+def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool = True,
+                     critic: bool = False) -> tuple[SuccessClassifier | ActionClassifier, dict]:
+    """Q(s, s'), or with `critic` Q(s, a), by class-balanced BCE; its held-out accuracy and AUROC."""
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed + 7)
     train_idx, held_idx = split(data)
     s_all, s2_all = (torch.as_tensor(v).reshape(len(data), -1) for v in data.skill_states())
+    if critic:
+        s2_all = _tensor(data.data["action"])  # the second input: the action instead of the next state
     y_all = torch.as_tensor(data.data["success"]).float()
     tr, va = torch.as_tensor(np.flatnonzero(train_idx)), torch.as_tensor(np.flatnonzero(held_idx))
     pos = float(y_all[tr].mean())
     pos_weight = torch.tensor((1 - pos) / max(pos, 1e-6))  # balance successes and failures
-    model = SuccessClassifier(ClassifierConfig(state_dim=s_all.shape[1]))
+    model = (ActionClassifier(ActionClassifierConfig(state_dim=s_all.shape[1], action_dim=s2_all.shape[1])) if critic
+             else SuccessClassifier(ClassifierConfig(state_dim=s_all.shape[1])))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.q_lr, weight_decay=1e-4)
 
     def bce(idx: torch.Tensor) -> torch.Tensor:
@@ -239,7 +247,7 @@ def train_classifier(cfg: TrainConfig, data: TransitionDataset, progress: bool =
         return float(bce(va)) if len(va) else float("nan")
 
     history = fit(model, opt, bce, held_out, examples=tr, batch=cfg.q_batch, steps=cfg.q_steps, lr=cosine(cfg.q_lr, cfg.q_steps),
-                  gen=gen, every=cfg.eval_every, desc=f"train {cfg.skill} Q", progress=progress)
+                  gen=gen, every=cfg.eval_every, desc=f"train {cfg.skill} {'Q(s, a)' if critic else 'Q'}", progress=progress)
     model.eval()
     with torch.no_grad():
         q = model(s_all[va], s2_all[va])
@@ -302,10 +310,10 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     summary = data.summary()
     common = {"skill": cfg.skill, "normalisation": E.NORMALISATION, "data": {"hash": data.digest(), **summary},
               "train_config": asdict(cfg)}
-    unknown = sorted(set(cfg.parts) - {"q", "dynamics", "score"})
+    unknown = sorted(set(cfg.parts) - set(PARTS))
     if unknown:
-        raise ValueError(f"unknown model parts {unknown} (known: q, dynamics, score)")
-    if set(cfg.parts) != {"q", "dynamics", "score"}:
+        raise ValueError(f"unknown model parts {unknown} (known: {', '.join(PARTS)})")
+    if set(cfg.parts) != set(PARTS):
         if cfg.init is not None:
             raise ValueError(f"init fine-tunes the score network, which parts {list(cfg.parts)} leave out")
         if "score" in cfg.parts:  # refused before anything is trained or written
@@ -316,6 +324,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     before = (started.get("init") or {}).get("steps") or 0
     q_hist, q_seconds = _train_and_save_q(cfg, data, common, progress)
     q_metrics = {k: q_hist[k] for k in Q_METRICS}
+    qa_hist, qa_seconds = _train_and_save_q(cfg, data, common, progress, critic=True)
     dyn_hist = _train_and_save_dynamics(cfg, data, common, progress)
 
     def save_score(net: ScoreNet, step: int, hist: dict, seconds: float) -> None:
@@ -334,22 +343,26 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     score_seconds = time.perf_counter() - score_start
     save_score(score_net, cfg.steps, score_hist, score_seconds)
     plot_losses(out / "loss.png", cfg.skill, score_hist, q_hist)
-    (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist, "dynamics": dyn_hist}, indent=1) + "\n")
+    (out / "train_log.json").write_text(json.dumps({"score": score_hist, "q": q_hist, "qa": qa_hist, "dynamics": dyn_hist},
+                                                   indent=1) + "\n")
     report = {"skill": cfg.skill, "data": summary, "data_hash": data.digest(), "score_seconds": score_seconds,
               "score_examples": score_hist["examples"],
               "q_seconds": q_seconds, "score_final_train": score_hist["train"][-1], "score_final_held_out": score_hist["held_out"][-1],
-              "dynamics_held_out_mse": dyn_hist["held_out"][-1], **q_metrics, **started}
+              "dynamics_held_out_mse": dyn_hist["held_out"][-1], **q_metrics, **started,
+              "qa": {**{k: qa_hist[k] for k in Q_METRICS}, "seconds": qa_seconds}}
     write_card(out / "card.md", cfg, report)
     return report
 
 
-def _train_and_save_q(cfg: TrainConfig, data: TransitionDataset, common: dict, progress: bool) -> tuple[dict, float]:
-    """Train Q(s, s') and save it in `cfg.directory` with `common` and its metrics: its history and seconds."""
+def _train_and_save_q(cfg: TrainConfig, data: TransitionDataset, common: dict, progress: bool,
+                      critic: bool = False) -> tuple[dict, float]:
+    """Train Q(s, s') (or with `critic` Q(s, a)) and save it in `cfg.directory` (as `q`, or `qa`) with
+    `common` and its metrics: its history and seconds."""
     start = time.perf_counter()
-    net, hist = train_classifier(cfg, data, progress)
+    net, hist = train_classifier(cfg, data, progress, critic)
     seconds = time.perf_counter() - start
-    ckpt.save(cfg.directory / "q", net, {
-        **common, "kind": "classifier", "architecture": net.cfg.to_json(),
+    ckpt.save(cfg.directory / ("qa" if critic else "q"), net, {
+        **common, "kind": "critic" if critic else "classifier", "architecture": net.cfg.to_json(),
         "metrics": {**{k: hist[k] for k in Q_METRICS}, "final_train_loss": hist["train"][-1],
                     "final_held_out_loss": hist["held_out"][-1], "training_seconds": seconds},
     })
@@ -374,9 +387,35 @@ def _train_parts(cfg: TrainConfig, data: TransitionDataset, common: dict, progre
     if "q" in cfg.parts:
         hist, _ = _train_and_save_q(cfg, data, common, progress)
         report.update({k: hist[k] for k in Q_METRICS})
+    if "qa" in cfg.parts:
+        hist, seconds = _train_and_save_q(cfg, data, common, progress, critic=True)
+        report["qa"] = {**{k: hist[k] for k in Q_METRICS}, "seconds": seconds}
+        card = cfg.directory / "card.md"
+        if card.exists():  # the card of the rest stays; its Q(s, a) line says what this one learned from
+            set_card_line(card, "- Q(s, a)", qa_line(cfg, report["qa"], f"{common['data']['transitions']} transitions, hash `{common['data']['hash']}`"))
     if "dynamics" in cfg.parts:
         report["dynamics_held_out_mse"] = _train_and_save_dynamics(cfg, data, common, progress)["held_out"][-1]
     return report
+
+
+def qa_line(cfg: TrainConfig, qa: dict, data: str | None = None) -> str:
+    """The card's line for Q(s, a); `data` names its data where it is not the card's."""
+    source = f" on {data} (`gsc train --skill {cfg.skill} --data {cfg.data} --parts qa`)" if data else ""
+    return (f"- Q(s, a) for the CEM baselines (MLP over s, a){source}: {cfg.q_steps} steps of batch {cfg.q_batch} in "
+            f"{qa['seconds'] / 60:.1f} min. Held-out accuracy {qa['held_out_accuracy']:.3f}, AUROC {qa['held_out_auroc']:.3f} "
+            f"(successes are {qa['held_out_success_fraction']:.2f} of the {qa['held_out_transitions']} held-out transitions).")
+
+
+def set_card_line(path: Path, prefix: str, line: str) -> None:
+    """Replace the card's line starting with `prefix`, or add it before the failures list."""
+    lines = path.read_text().split("\n")
+    at = next((i for i, old in enumerate(lines) if old.startswith(prefix)), None)
+    if at is not None:
+        lines[at] = line
+    else:
+        at = next((i for i, old in enumerate(lines) if old.startswith("- Most common failures")), len(lines))
+        lines.insert(at, line)
+    path.write_text("\n".join(lines))
 
 
 def write_card(path: Path, cfg: TrainConfig, r: dict) -> None:
@@ -397,6 +436,7 @@ def write_card(path: Path, cfg: TrainConfig, r: dict) -> None:
 - Score network (DiT, hidden 128, 4 blocks, 4 heads, MLP ratio 4, dropout 0.1; v-prediction, cosine VP schedule, EMA {cfg.ema}):{start}{examples} {cfg.steps} steps of batch {cfg.batch}, lr {cfg.lr}, in {r['score_seconds'] / 60:.1f} min on {cfg.threads} CPU threads. Final weighted v-MSE: train {r['score_final_train']:.4f}, held out {r['score_final_held_out']:.4f}.
 - Dynamics s' = f(s, a) for the CEM baselines (MLP, all transitions): {cfg.dynamics_steps} steps, held-out MSE {r['dynamics_held_out_mse']:.5f}.
 - Q(s, s') (MLP over s, s', s' - s): {cfg.q_steps} steps of batch {cfg.q_batch} in {r['q_seconds'] / 60:.1f} min. Held-out accuracy {r['held_out_accuracy']:.3f}, AUROC {r['held_out_auroc']:.3f} (successes are {r['held_out_success_fraction']:.2f} of the held-out set).
+{qa_line(cfg, r['qa'])}
 - Most common failures in the data:
 {failures}
 - Made by: `gsc train --skill {cfg.skill} --steps {cfg.steps} --data {cfg.data}{made_by}`

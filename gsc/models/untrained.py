@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from gsc.diffusion.schedule import CosineSchedule
-from gsc.models.classifier import ClassifierConfig, SuccessClassifier
+from gsc.models.classifier import ActionClassifier, ActionClassifierConfig, ClassifierConfig, SuccessClassifier
 from gsc.models.dit import ScoreNet, ScoreNetConfig
 from gsc.models.dynamics import DynamicsConfig, DynamicsModel
 from gsc.models.library import SkillLibrary
@@ -22,5 +22,6 @@ def untrained_library(seed: int = 0) -> SkillLibrary:
     cfg = ScoreNetConfig(depth=1, hidden=32, heads=2)
     models = {s: SkillModel(s, ScoreNet(cfg).eval(), CosineSchedule(), PRIMITIVES[s].moves) for s in PRIMITIVES}
     classifiers = {s: SuccessClassifier(ClassifierConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
-    dynamics = {s: DynamicsModel(DynamicsConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}
-    return SkillLibrary(models, classifiers, root=None, _dynamics=dynamics)
+    baseline = {**{("dynamics", s): DynamicsModel(DynamicsConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES},
+                **{("qa", s): ActionClassifier(ActionClassifierConfig(hidden=16, layers=1)).eval() for s in PRIMITIVES}}
+    return SkillLibrary(models, classifiers, root=None, _baseline=baseline)

@@ -2,9 +2,12 @@
 
 A candidate is the skeleton's K actions (K x 4, in [-1, 1]). It is rolled out from the start
 state through each skill's learned dynamics model (gsc.planning.rollout: what the skeleton says
-stays put stays put, as in the GSC chain) and scored in log space: the sum over steps of log
-Q(s, s'), taken from the classifiers' logits (`log_score`), so that candidates whose Q all round
-to 1 in fp32 still rank apart.
+stays put stays put, as in the GSC chain) and scored in log space: the sum over steps of log Q,
+taken from the classifiers' logits (`log_score`), so that candidates whose Q all round to 1 in
+fp32 still rank apart. Q is STAP's critic Q(s, a), each action judged at its predicted state
+(`objective="q_sa"`, the default), or Q(s, s') of the predicted next state (`"q_next"`, which
+reaches the action only through the dynamics model and approves whatever that model maps to a
+success-like state).
 
 The search (`cem_search`) is STAP's loop. Each of `iterations` rounds scores a pool of
 `population` candidates: the current mean, the previous round's elites (all kept: STAP's keep
@@ -39,6 +42,7 @@ from gsc.world import encoding as E
 from gsc.world.scene import Scene
 
 PRIORS = ("random", "policy")
+OBJECTIVES = ("q_sa", "q_next")  # Q(s, a) at each predicted state; Q(s, s') of each predicted transition
 STD_FLOOR = 1e-3  # the refit std's lower bound: elites that agree still leave the next round something to sample
 Objective = Callable[[Tensor], Tensor]  # candidates (N, K, 4) -> log scores (N,), higher is better
 
@@ -55,10 +59,13 @@ class CEMParams:
     population_per_dim: int | None = None  # STAP's population: this times the total action dimension ...
     population: int = 10_000  # ... or this many when population_per_dim is None
     batch: int = 20_000  # rollouts per forward pass
+    objective: str = "q_sa"  # one of OBJECTIVES
 
     def __post_init__(self):
         if self.prior not in PRIORS:
             raise ValueError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
         for name in ("iterations", "elites", "population", "batch", "population_per_dim"):
             value = getattr(self, name)
             if not (_whole(value) or (name == "population_per_dim" and value is None)):
@@ -74,6 +81,11 @@ class CEMParams:
     @property
     def initial_std(self) -> float:
         return 1.0 if self.prior == "random" else 0.3
+
+    @property
+    def critic(self) -> bool:
+        """Whether candidates are scored by Q(s, a) (else Q(s, s'))."""
+        return self.objective == "q_sa"
 
 
 @dataclass(frozen=True)
@@ -114,11 +126,13 @@ def cem_search(objective: Objective, mean: Tensor, std: Tensor | float, params: 
     return CEMResult(best, best_score, params.iterations * population, tuple(round_best))
 
 
-def rollout_objective(problem: ChainProblem, library: SkillLibrary, batch: int) -> Objective:
-    """Candidates' log scores along their rollouts through the learned dynamics, `batch` per pass."""
+def rollout_objective(problem: ChainProblem, library: SkillLibrary, params: "CEMParams") -> Objective:
+    """Candidates' log scores along their rollouts through the learned dynamics, by `params.objective`,
+    `params.batch` per pass."""
+    batch = params.batch
 
     def objective(candidates: Tensor) -> Tensor:
-        return torch.cat([log_score(rollout(problem, library, candidates[i : i + batch], logits=True)[1])
+        return torch.cat([log_score(rollout(problem, library, candidates[i : i + batch], logits=True, critic=params.critic)[1])
                           for i in range(0, len(candidates), batch)])
 
     return objective
@@ -150,7 +164,7 @@ def cem_plan(
         mean = policy_actions(scene, problem, library, generator)
     else:
         mean = torch.zeros(problem.num_links, 4)
-    result = cem_search(rollout_objective(problem, library, params.batch), mean, params.initial_std, params, generator)
+    result = cem_search(rollout_objective(problem, library, params), mean, params.initial_std, params, generator)
     info = {"population": params.size(mean.numel()), "iterations": params.iterations, "evaluated": result.evaluated,
             "log_score": result.score, "round_best": list(result.round_best)}
     return _plan(scene, problem, library, params, result.actions, start_time, info)
@@ -177,9 +191,9 @@ def _setup(scene: Scene, skeleton, generator: torch.Generator | None, library: S
 
 def _plan(scene: Scene, problem: ChainProblem, library: SkillLibrary, params: CEMParams, actions: Tensor, start_time: float,
           info: dict) -> Plan:
-    """The Plan of one candidate (K, 4): its rollout and Q per step; `info` (with the rollout's log
-    score unless it has one) as its timings."""
-    states, logits = rollout(problem, library, actions[None], logits=True)
+    """The Plan of one candidate (K, 4): its rollout and Q per step (by `params.objective`); `info`
+    (with the rollout's log score unless it has one) as its timings."""
+    states, logits = rollout(problem, library, actions[None], logits=True, critic=params.critic)
     states = states.numpy().reshape(1, problem.num_links + 1, E.ROWS, E.F)
     a, q = actions.numpy()[None], torch.sigmoid(logits).numpy()
     info = {"log_score": float(log_score(logits)[0]), **info}
