@@ -390,9 +390,10 @@ def _train_parts(cfg: TrainConfig, data: TransitionDataset, common: dict, progre
     if "qa" in cfg.parts:
         hist, seconds = _train_and_save_q(cfg, data, common, progress, critic=True)
         report["qa"] = {**{k: hist[k] for k in Q_METRICS}, "seconds": seconds}
-        card = cfg.directory / "card.md"
+        card, d = cfg.directory / "card.md", common["data"]
         if card.exists():  # the card of the rest stays; its Q(s, a) line says what this one learned from
-            set_card_line(card, "- Q(s, a)", qa_line(cfg, report["qa"], f"{common['data']['transitions']} transitions, hash `{common['data']['hash']}`"))
+            data_named = f"{d['transitions']} transitions ({d['successes']} successes), hash `{d['hash']}`"
+            set_card_line(card, "- Q(s, a)", qa_line(cfg, report["qa"], data_named))
     if "dynamics" in cfg.parts:
         report["dynamics_held_out_mse"] = _train_and_save_dynamics(cfg, data, common, progress)["held_out"][-1]
     return report
