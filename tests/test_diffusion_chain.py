@@ -16,6 +16,12 @@ product of the noised blocks, and the composed eps is the exact eps of the produ
 - *forward / backward*: with gamma = 0 the link k + 1 factor of a shared state cancels, so if s_k
   is independent in link k + 1 (any marginal there), the chain is link k's joint times link k + 1's
   other parts: exact, and s_k is where link k takes it. gamma = 1 mirrors this.
+
+And one where it is not: two links that each couple the shared state with the rest of their window.
+The product is still a Gaussian (its precision the links' precisions added, the shared marginal's
+taken away), but the sum of noised scores is not its noised score, so summed scores alone sample
+the wrong covariance; Langevin steps at each noise level (`gsc.diffusion.samplers.Langevin`, the
+MCMC correction of Du et al. 2023) bring the samples to it.
 """
 
 from __future__ import annotations
@@ -23,8 +29,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from gsc.diffusion import JOINT, S_IN, S_OUT, CosineSchedule, Link, compose_chain, sample_dpmpp_2m
+from gsc.diffusion import JOINT, S_IN, S_OUT, CosineSchedule, Link, compose_chain, sample_ancestral, sample_dpmpp_2m
 from gsc.diffusion.gaussian import Gaussian, GaussianLink
+from gsc.diffusion.samplers import Langevin
 
 SCHEDULE = CosineSchedule()
 S, A = 2, 1
@@ -55,12 +62,18 @@ def _assert_exact(chain, target: Gaussian, g: torch.Generator) -> None:
     torch.testing.assert_close(chain(x, t), target.eps(x, t, SCHEDULE), atol=1e-8, rtol=1e-6)
 
 
-def _assert_samples_match(chain, target: Gaussian, g: torch.Generator, tol: float = 0.05) -> None:
-    """Sample mean and covariance within tol, both relative to the target's standard deviations."""
-    x = sample_dpmpp_2m(chain, torch.randn(20000, target.mean.numel(), generator=g, dtype=torch.float64), SCHEDULE, steps=32)
+def _errors(x: torch.Tensor, target: Gaussian) -> tuple[float, float]:
+    """The samples' largest mean and covariance errors, both relative to the target's standard deviations."""
     std = target.cov.diagonal().sqrt()
     mean_err = float(((x.mean(0) - target.mean) / std).abs().max())
     cov_err = float(((torch.cov(x.T) - target.cov) / (std[:, None] * std[None, :])).abs().max())
+    return mean_err, cov_err
+
+
+def _assert_samples_match(chain, target: Gaussian, g: torch.Generator, tol: float = 0.05) -> None:
+    """Sample mean and covariance within tol, both relative to the target's standard deviations."""
+    x = sample_dpmpp_2m(chain, torch.randn(20000, target.mean.numel(), generator=g, dtype=torch.float64), SCHEDULE, steps=32)
+    mean_err, cov_err = _errors(x, target)
     assert mean_err < tol and cov_err < tol, (mean_err, cov_err)
 
 
@@ -98,6 +111,45 @@ def test_without_the_marginal_the_shared_state_is_overcounted():
     chain = compose_chain({k: NoMarginal(m) for k, m in models.items()}, [Link("l0"), Link("l1"), Link("l2")], S, A)
     x, t = torch.randn(8, target.mean.numel(), dtype=torch.float64), torch.full((8,), 0.5, dtype=torch.float64)
     assert not torch.allclose(chain(x, t), target.eps(x, t, SCHEDULE), atol=1e-3)
+
+
+def _from_information(terms, D: int) -> Gaussian:
+    """The Gaussian proportional to prod_i N_i(x[dims_i])^sign_i: signed precisions and precision-weighted means added."""
+    precision, h = torch.zeros(D, D, dtype=torch.float64), torch.zeros(D, dtype=torch.float64)
+    for gaussian, dims, sign in terms:
+        inv = torch.linalg.inv(gaussian.cov)
+        precision[dims[:, None], dims[None, :]] += sign * inv
+        h[dims] += sign * inv @ gaussian.mean
+    cov = torch.linalg.inv(precision)
+    return Gaussian(cov @ h, (cov + cov.T) / 2)
+
+
+def _coupled_chain(g: torch.Generator) -> tuple[GaussianLink, GaussianLink, Gaussian]:
+    """Link 1 a full joint over (s0 a1 s1); link 2 a full joint over (s1 a2 s2) made to give s1 link 1's
+    marginal m; the chain's product p1 p2 / m(s1) over [s0 a1 s1 a2 s2]."""
+    first, raw = (Gaussian(torch.randn(W, generator=g, dtype=torch.float64), _spd(W, g, scale=1.0)) for _ in range(2))
+    s_in, s_out, window = torch.arange(S), torch.arange(S + A, W), torch.arange(W)
+    m = first.marginal(s_out)
+    second = _from_information([(raw, window, 1), (raw.marginal(s_in), s_in, -1), (m, s_in, 1)], W)
+    target = _from_information([(first, window, 1), (second, S + A + window, 1), (m, s_out, -1)], 2 * W - S)
+    return _link(first.mean, first.cov), _link(second.mean, second.cov), target
+
+
+def test_langevin_steps_sample_the_product_where_summed_scores_alone_do_not():
+    g = torch.Generator().manual_seed(1)
+    first, second, target = _coupled_chain(g)
+    chain = compose_chain({"p": first, "q": second}, [Link("p"), Link("q")], S, A)
+    D = target.mean.numel()
+    x, t = torch.randn(8, D, generator=g, dtype=torch.float64), torch.full((8,), 0.5, dtype=torch.float64)
+    assert not torch.allclose(chain(x, t), target.eps(x, t, SCHEDULE), atol=1e-3)  # not an exact case
+
+    def sample(corrector):
+        x_T = torch.randn(20000, D, generator=g, dtype=torch.float64)
+        return sample_ancestral(chain, x_T, SCHEDULE, steps=64, generator=g, corrector=corrector)
+
+    plain, corrected = _errors(sample(None), target), _errors(sample(Langevin(4, 0.5)), target)
+    assert plain[1] > 0.1, plain  # summed scores alone: the covariance is off
+    assert max(corrected) < 0.05, corrected  # with four Langevin steps per level: the product's mean and covariance
 
 
 def _independent_state_links(g: torch.Generator, M: torch.Tensor, mu: torch.Tensor, nu: torch.Tensor):

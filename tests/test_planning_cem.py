@@ -150,7 +150,7 @@ def test_both_baselines_run_on_the_shipped_models():
     assert torch.equal(states, same) and torch.allclose(torch.sigmoid(logits), q)  # one rollout, two readings of Q
     also, q_sa = rollout(problem, library, candidates, critic=True)  # the same states, each action judged where it is taken
     assert torch.equal(also, states)
-    for k, step in enumerate(task.skeleton):
+    for k, step in enumerate(problem.skeleton):
         dims = torch.as_tensor(row_dims(problem.perms[k]))
         assert torch.allclose(q_sa[:, k], library.critic(step.primitive)(states[:, k][:, dims], candidates[:, k]))
     assert p.params.objective == "q_sa" and torch.allclose(torch.as_tensor(p.scores), rollout(
