@@ -300,3 +300,27 @@ def test_hook_grasps_are_put_on_the_handle_and_box_grasps_left_as_drawn(library)
             if abs(np.cos(before[3])) >= 0.5 and np.abs(p.candidate_actions[n, k]).max() < 1.0:
                 assert abs(after[1] - O.HOOK_HANDLE_Y) < 1e-5
             np.testing.assert_allclose(after[2:], before[2:], atol=1e-6)
+
+
+def test_refined_plans_are_those_of_the_distances_differentiated_at_every_point(library, monkeypatch):
+    """`clearance.distances` differentiates only each pair's nearest points: the plans stay bit for bit."""
+    import gsc.planning.clearance as C
+
+    def dense(a, b):
+        n, ma, pa, _ = a.points.shape
+        mb, pb = b.points.shape[1:3]
+        a_to_b = b.signed_distance(a.points.reshape(n, ma * pa, 2)).reshape(n, ma, pa, mb).min(2).values
+        b_to_a = a.signed_distance(b.points.reshape(n, mb * pb, 2)).reshape(n, mb, pb, ma).min(2).values
+        return torch.minimum(a_to_b, b_to_a.transpose(1, 2))
+
+    params = PlanParams(rounds=1, candidates=4, steps=2, refine=20)
+    for name in ("constrained_packing/2", "hook_reach/2"):
+        task = TASKS[name]
+        scene = sample_scene(task, 1)
+        fast = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
+        with monkeypatch.context() as m:
+            m.setattr(C, "distances", dense)
+            slow = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
+        np.testing.assert_array_equal(fast.candidate_actions, slow.candidate_actions)
+        np.testing.assert_array_equal(fast.candidate_states, slow.candidate_states)
+        np.testing.assert_array_equal(fast.ranking, slow.ranking)

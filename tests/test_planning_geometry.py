@@ -67,3 +67,34 @@ def test_the_torch_distance_agrees_with_the_scalar_one(ps):
             assert abs(float(d[k, k]) - exact) < 1e-5  # float32
         elif F.overlap(ra, rb):
             assert float(d[k, k]) <= 1e-5
+
+
+def _dense_distances(a: Rects, b: Rects) -> torch.Tensor:
+    """`distances` differentiated through every boundary point (how it was computed before)."""
+    n, ma, pa, _ = a.points.shape
+    mb, pb = b.points.shape[1:3]
+    a_to_b = b.signed_distance(a.points.reshape(n, ma * pa, 2)).reshape(n, ma, pa, mb).min(2).values
+    b_to_a = a.signed_distance(b.points.reshape(n, mb * pb, 2)).reshape(n, mb, pb, ma).min(2).values
+    return torch.minimum(a_to_b, b_to_a.transpose(1, 2))
+
+
+@settings(max_examples=30, deadline=None)
+@given(pairs, st.integers(0, 2**16))
+def test_distances_have_the_values_and_gradient_of_the_whole_comparison(ps, seed):
+    """Only the nearest points are differentiated; nothing else may change."""
+    a, b = zip(*ps)
+    g = torch.Generator().manual_seed(seed)
+    poses = [(torch.rand(3, 2, generator=g) - 0.5).requires_grad_(True), (torch.rand(3, generator=g) * 6.0).requires_grad_(True)]
+
+    def measured(fn):
+        ra = Rects([(Part(r), poses[0], poses[1]) for r in a])
+        rb = Rects([(Part(r), torch.zeros(3, 2), torch.zeros(3)) for r in b])
+        d = fn(ra, rb)
+        return (d, *torch.autograd.grad(d.flatten(1).min(1).values.sum(), poses))
+
+    for got, want in zip(measured(distances), measured(_dense_distances)):
+        torch.testing.assert_close(got, want, rtol=0.0, atol=0.0)
+    with torch.no_grad():
+        ra = Rects([(Part(r), poses[0], poses[1]) for r in a])
+        rb = Rects([(Part(r), torch.zeros(3, 2), torch.zeros(3)) for r in b])
+        torch.testing.assert_close(distances(ra, rb), _dense_distances(ra, rb), rtol=0.0, atol=0.0)

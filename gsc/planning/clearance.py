@@ -100,18 +100,43 @@ class Rects:
 
     def signed_distance(self, points: Tensor) -> Tensor:
         """(N, P, 2) world points -> (N, P, M) signed distance to each rectangle (negative inside)."""
-        local = _rotate(-self.yaw[:, None], points[:, :, None] - self.centre[:, None])  # (N, P, M, 2)
+        return self.paired_distance(points[:, :, None])
+
+    def paired_distance(self, points: Tensor) -> Tensor:
+        """(N, P, M, 2) world points, those at [:, :, m] measured against rectangle m, -> (N, P, M)
+        (a size-1 third dim is measured against every rectangle)."""
+        local = _rotate(-self.yaw[:, None], points - self.centre[:, None])  # (N, P, M, 2)
         q = local.abs() - self.half
         return torch.linalg.vector_norm(q.clamp(min=0.0) + 1e-12, dim=-1) + q.max(-1).values.clamp(max=0.0)
 
+    @property
+    def requires_grad(self) -> bool:
+        return self.points.requires_grad or self.half.requires_grad
+
 
 def distances(a: Rects, b: Rects) -> Tensor:
-    """(N, Ma, Mb) distance between every rectangle of a and every one of b (negative: they overlap)."""
+    """(N, Ma, Mb) distance between every rectangle of a and every one of b (negative: they overlap).
+
+    Of each pair's boundary points only the nearest one carries a gradient, so every point is
+    measured without autograd and, when a gradient is wanted, the nearest ones again with it: the
+    same values and gradient as differentiating the whole comparison, without its backward pass
+    over every point (most of the refinement's time)."""
     n, ma, pa, _ = a.points.shape
     mb, pb = b.points.shape[1:3]
-    a_to_b = b.signed_distance(a.points.reshape(n, ma * pa, 2)).reshape(n, ma, pa, mb).min(2).values
-    b_to_a = a.signed_distance(b.points.reshape(n, mb * pb, 2)).reshape(n, mb, pb, ma).min(2).values
+    with torch.no_grad():
+        near_a = b.signed_distance(a.points.reshape(n, ma * pa, 2)).reshape(n, ma, pa, mb).min(2)  # (N, Ma, Mb)
+        near_b = a.signed_distance(b.points.reshape(n, mb * pb, 2)).reshape(n, mb, pb, ma).min(2)  # (N, Mb, Ma)
+    if torch.is_grad_enabled() and (a.requires_grad or b.requires_grad):
+        a_to_b = b.paired_distance(_nearest(a.points, near_a.indices))
+        b_to_a = a.paired_distance(_nearest(b.points, near_b.indices))
+    else:
+        a_to_b, b_to_a = near_a.values, near_b.values
     return torch.minimum(a_to_b, b_to_a.transpose(1, 2))
+
+
+def _nearest(points: Tensor, index: Tensor) -> Tensor:
+    """Boundary points (N, M, B, 2) picked by index (N, M, M') -> (N, M, M', 2)."""
+    return points.gather(2, index[..., None].expand(*index.shape, 2))
 
 
 def _scale(primitive: str, a: Tensor) -> Tensor:
