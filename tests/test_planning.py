@@ -324,3 +324,22 @@ def test_refined_plans_are_those_of_the_distances_differentiated_at_every_point(
         np.testing.assert_array_equal(fast.candidate_actions, slow.candidate_actions)
         np.testing.assert_array_equal(fast.candidate_states, slow.candidate_states)
         np.testing.assert_array_equal(fast.ranking, slow.ranking)
+
+
+def test_refinement_runs_on_one_thread_with_the_same_result_and_gives_the_threads_back(library, monkeypatch):
+    import gsc.planning.repairs as R
+
+    task = TASKS["constrained_packing/2"]
+    scene = sample_scene(task, 2)
+    params = PlanParams(rounds=1, candidates=4, steps=2, refine=20)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        one = plan(scene, task.skeleton, params, torch.Generator().manual_seed(2), library)
+        assert torch.get_num_threads() == 2
+        monkeypatch.setattr(R, "REFINE_THREADS", 2)
+        two = plan(scene, task.skeleton, params, torch.Generator().manual_seed(2), library)
+    finally:
+        torch.set_num_threads(before)
+    np.testing.assert_array_equal(one.candidate_actions, two.candidate_actions)
+    np.testing.assert_array_equal(one.ranking, two.ranking)

@@ -5,6 +5,8 @@ them are in docs/history.md."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 
@@ -14,6 +16,7 @@ from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES, STROKES
 
 REFINE_RATE = 0.02  # Adam's step on the normalised actions
+REFINE_THREADS = 1  # the refinement's tensors are small: a second thread only waits on the first (docs/history.md)
 
 
 def grasps_on_handle(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
@@ -76,6 +79,24 @@ def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, s
     (clear_places: where each place sets its object down and how it turns it; the picks stay as
     drawn, and so does a place of an object that a later pull or push strokes: the stroke's length
     was drawn for where the chain has it)."""
+    with _threads(REFINE_THREADS):
+        return _refine(problem, x0, log_h, steps, seen)
+
+
+@contextlib.contextmanager
+def _threads(n: int):
+    """Run the block on at most n of torch's intra-op threads (the same results: its ops are
+    elementwise or reduce within one thread), then give back those the caller had."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(min(n, before))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _refine(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, seen: torch.Tensor | None) -> torch.Tensor:
+    """`refine_actions` on the threads it was given."""
     actions = problem.layout.actions(x0).clone().requires_grad_(True)
     states = problem.layout.states(x0)
     read = states if seen is None else seen
