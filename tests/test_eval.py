@@ -58,10 +58,10 @@ def test_two_trial_evaluation(tmp_path, tiny_models, planner):
 def test_report_builds_the_main_and_held_out_tables_from_the_test_split(tmp_path):
     from gsc.world.tasks import HELDOUT
 
-    def write(task, name, success, best=None):
+    def write(task, name, success, best=None, trials=4):
         d = tmp_path / "test" / task.replace("/", "_")
         d.mkdir(parents=True, exist_ok=True)
-        summary = {"task": task, "trials": 4, "success": success, "planning_s_mean": 1.5, "failures": {"step 2 pull: x": 1}}
+        summary = {"task": task, "trials": trials, "success": success, "planning_s_mean": 1.5, "failures": {"step 2 pull: x": 1}}
         if best is not None:
             summary.update(best_of_k_success=best, best_of=5)
         (d / f"{name}.json").write_text(json.dumps({"summary": summary, "trials": []}))
@@ -85,6 +85,9 @@ def test_report_builds_the_main_and_held_out_tables_from_the_test_split(tmp_path
     assert f"| {heldout.split('/')[1]} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | 4 |" in readme
     assert (tmp_path / "test" / "success.png").stat().st_size > 1000
     assert "step 2 pull: x (1)" in (tmp_path / "test" / "failures.md").read_text()
+    write("hook_reach/2", "gsc_full", 0.5, 0.5)
+    write("hook_reach/2", "policy_shooting", 0.5, trials=2)  # fewer trials: the trials column says both
+    assert "| hook_reach/2 | 0.50 | 0.50 | pending | pending | pending | pending | 0.50 | 0.84 | 0.82 | 0.40 | 4 / 2 |" in markdown(build(tmp_path))
 
 
 @pytest.mark.parametrize("mode", ["replan", "open", "blind"])

@@ -70,16 +70,22 @@ def _cell(row: dict, key: str) -> str:
     return f"{row[key]:.2f}" if key in row else "pending"
 
 
+def _trials(row: dict, columns) -> str:
+    """The row's trial counts, column by column where they differ ("100 / 50"), in column order."""
+    return " / ".join(dict.fromkeys(str(row[f"{k}_trials"]) for k, _ in columns if f"{k}_trials" in row)) or "-"
+
+
 def markdown(summary: dict) -> str:
     """The main table (the ten tasks, with the paper's figures) and the held-out suite's table."""
     head = "| task | " + " | ".join(label for _, label in MAIN_COLUMNS) + " | paper's GSC | paper's Policy CEM | paper's Random CEM | trials |"
-    lines = [f"Split: {summary['split']}. Single-shot unless it says best-of-5.", "", head, "|" + "---|" * (len(MAIN_COLUMNS) + 5)]
+    lines = [f"Split: {summary['split']}. Single-shot unless it says best-of-5. Trials: per column, in column order, where they differ.",
+             "", head, "|" + "---|" * (len(MAIN_COLUMNS) + 5)]
     for task, row in summary["tasks"].items():
         if task in summary["heldout"]:
             continue
         paper = PAPER.get(task, {})
         ref = [f"{paper[k]:.2f}" if k in paper else "-" for k in ("gsc", "policy_cem", "random_cem")]
-        lines.append(f"| {task} | " + " | ".join([_cell(row, k) for k, _ in MAIN_COLUMNS] + ref) + f" | {row.get('trials', '-')} |")
+        lines.append(f"| {task} | " + " | ".join([_cell(row, k) for k, _ in MAIN_COLUMNS] + ref) + f" | {_trials(row, MAIN_COLUMNS)} |")
     if summary["heldout"]:
         lines += ["", "Held-out skeletons (assets/tasks/heldout/):", "",
                   "| task | steps | " + " | ".join(label for _, label in HELDOUT_COLUMNS) + " | trials |",
@@ -87,7 +93,7 @@ def markdown(summary: dict) -> str:
         for task in summary["heldout"]:
             row = summary["tasks"][task]
             lines.append(f"| {task} | {len(HELDOUT[task].skeleton)} | " + " | ".join(_cell(row, k) for k, _ in HELDOUT_COLUMNS)
-                         + f" | {row.get('trials', '-')} |")
+                         + f" | {_trials(row, HELDOUT_COLUMNS)} |")
     return "\n".join(lines) + "\n"
 
 
