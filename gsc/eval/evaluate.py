@@ -288,9 +288,10 @@ def plan_diagnostics(records: list[dict]) -> dict:
     the plan's Q), the mean prediction error (cm) over the steps that ran and per step, and how many
     plans predicted their goal met."""
     n, errors = len(records), [r["prediction_error_cm"] for r in records if r.get("prediction_error_cm")]
+    scores = [r["score"] for r in records if "score" in r]  # (records without a plan's score are left out)
     steps = max((len(e) for e in errors), default=0)
     by_step = [[e[k] for e in errors if len(e) > k] for k in range(steps)]
-    return {"predicted_success_mean": float(np.mean([r["score"] for r in records])),
+    return {"predicted_success_mean": float(np.mean(scores)) if scores else None,
             "prediction_error_cm_mean": float(np.mean([np.mean(e) for e in errors])) if errors else None,
             "prediction_error_cm_by_step": [round(float(np.mean(v)), 2) for v in by_step],
             "predicted_goal": sum(r.get("predicted_goal", False) for r in records) / n}
