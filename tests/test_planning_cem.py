@@ -154,4 +154,4 @@ def test_both_baselines_run_on_the_shipped_models():
         dims = torch.as_tensor(row_dims(problem.perms[k]))
         assert torch.allclose(q_sa[:, k], library.critic(step.primitive)(states[:, k][:, dims], candidates[:, k]))
     assert p.params.objective == "q_sa" and torch.allclose(torch.as_tensor(p.scores), rollout(
-        problem, library, torch.as_tensor(p.actions)[None], critic=True)[1][0].to(torch.float64).float(), atol=1e-6)
+        problem, library, torch.as_tensor(p.actions)[None], critic=True)[1][0], atol=1e-6)

@@ -126,7 +126,7 @@ def cem_search(objective: Objective, mean: Tensor, std: Tensor | float, params: 
     return CEMResult(best, best_score, params.iterations * population, tuple(round_best))
 
 
-def rollout_objective(problem: ChainProblem, library: SkillLibrary, params: "CEMParams") -> Objective:
+def rollout_objective(problem: ChainProblem, library: SkillLibrary, params: CEMParams) -> Objective:
     """Candidates' log scores along their rollouts through the learned dynamics, by `params.objective`,
     `params.batch` per pass."""
     batch = params.batch

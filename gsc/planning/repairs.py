@@ -5,13 +5,12 @@ them are in docs/history.md."""
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import torch
 
 from gsc.planning.feasibility import walk
 from gsc.planning.problem import ChainProblem
+from gsc.threads import torch_threads
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES, STROKES
 
@@ -79,20 +78,8 @@ def refine_actions(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, s
     (clear_places: where each place sets its object down and how it turns it; the picks stay as
     drawn, and so does a place of an object that a later pull or push strokes: the stroke's length
     was drawn for where the chain has it)."""
-    with _threads(REFINE_THREADS):
+    with torch_threads(min(REFINE_THREADS, torch.get_num_threads())):  # the same results: its ops reduce within a thread
         return _refine(problem, x0, log_h, steps, seen)
-
-
-@contextlib.contextmanager
-def _threads(n: int):
-    """Run the block on at most n of torch's intra-op threads (the same results: its ops are
-    elementwise or reduce within one thread), then give back those the caller had."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(min(n, before))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def _refine(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, seen: torch.Tensor | None) -> torch.Tensor:

@@ -13,9 +13,7 @@ noised scores) leaves a visible column of s1 samples between the two circles (Du
 
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -29,6 +27,7 @@ from gsc.diffusion.samplers import SAMPLERS, Langevin
 from gsc.diffusion.schedule import CosineSchedule, EpsFn
 from gsc.toy.domain import (ACTION_DIM, BOTTOM, GOAL, GOAL_LEFT_HALF, LAYOUT, SKILLS, START, STATE_DIM, TOP, ToyChainView,
                             dynamics_error)
+from gsc.threads import torch_threads
 from gsc.toy.model import LinkEpsNet, LinkNetConfig, TrainConfig, train_link_model
 
 FIXED_START = (-1.05, 0.05)
@@ -58,17 +57,6 @@ class ToyResult:
     panels: dict[str, Tensor]  # "b".."e" -> chains (N, 10)
     sweep: dict[float, Tensor]  # gamma -> panel (b) chains at that gamma
     metrics: dict
-
-
-@contextlib.contextmanager
-def _torch_threads(n: int | None) -> Iterator[None]:
-    before = torch.get_num_threads()
-    if n is not None:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def train_skills(config: ToyConfig, schedule: CosineSchedule) -> tuple[dict[str, Tensor], dict[str, LinkEpsNet]]:
@@ -152,7 +140,7 @@ def measure(panels: dict[str, Tensor], sweep: dict[float, Tensor], layout: Chain
 
 def run_toy(config: ToyConfig) -> ToyResult:
     schedule = CosineSchedule()
-    with _torch_threads(config.threads):
+    with torch_threads(config.threads):
         t0 = time.perf_counter()
         data, models = train_skills(config, schedule)
         t1 = time.perf_counter()
