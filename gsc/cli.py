@@ -14,7 +14,7 @@ from pathlib import Path
 PRECISIONS = ("fp32", "bf16")  # the keys of gsc.models.library.PRECISIONS (the CLI imports torch only for a command)
 LOOP_MODES = ("replan", "open", "blind")  # gsc.eval.evaluate.LOOP_MODES, for the same reason
 PRECISION_HELP = "the score networks' (default: bf16 where the CPU has native bf16, else fp32)"
-PRESETS = ("full", "paper")  # the keys of gsc.planning.planner.PRESETS
+PRESETS = ("full", "paper", "search")  # the keys of gsc.planning.planner.PRESETS
 SPLITS = ("dev", "test")  # the keys of gsc.eval.evaluate.SPLITS
 PLANNERS = ("gsc", "random_cem", "policy_cem", "policy_shooting", "oracle")  # gsc.eval.evaluate.PLANNERS
 

@@ -15,6 +15,7 @@ from gsc.planning.problem import TableChainView, build, row_dims
 from gsc.planning.feasibility import (HAND_CLEARANCE, clear_picks, clear_places, clear_strokes, effects_hold, grasps_fit, physically_possible, place_room,
                                       reachable_places, strokes_in_reach)
 from gsc.planning.rollout import rollout
+from gsc.planning.search import search_steps
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import resting_pose
@@ -343,3 +344,28 @@ def test_refinement_runs_on_one_thread_with_the_same_result_and_gives_the_thread
         torch.set_num_threads(before)
     np.testing.assert_array_equal(one.candidate_actions, two.candidate_actions)
     np.testing.assert_array_equal(one.ranking, two.ranking)
+
+
+def test_the_search_preset_resamples_its_population_and_keeps_the_lineage(library):
+    task = TASKS["rearrangement_push/1"]
+    scene = sample_scene(task, 0)
+    params = PlanParams.preset("search", refine=0, candidates=6, steps=6, rounds=2, trace=True)
+    p = plan(scene, task.skeleton, params, torch.Generator().manual_seed(2), library)
+    again = plan(scene, task.skeleton, params, torch.Generator().manual_seed(2), library)
+    n = len(p.ranking)
+    assert np.array_equal(p.candidate_actions, again.candidate_actions) and np.array_equal(p.lineage, again.lineage)
+    assert p.lineage.shape == (6, n) and p.trace.shape[:2] == (6, n) and p.timings["search_s"] > 0
+    steps = search_steps(6, params.search)
+    for r in range(n // 6):  # each round's candidates descend from its own
+        block = p.lineage[:, 6 * r : 6 * r + 6]
+        assert ((block >= 6 * r) & (block < 6 * r + 6)).all()
+        untouched = [i for i in range(6) if i not in steps]
+        assert (block[untouched] == np.arange(6 * r, 6 * r + 6)).all()  # only search steps resample
+    resampled = [i for i in steps if len(set(p.lineage[i, :6])) < 6]
+    assert resampled  # an untrained chain's weights are far from even
+    assert all(np.bincount(p.lineage[i, :6] % 6).max() <= 2 for i in resampled)  # a quarter of 6, rounded up
+    assert plan(scene, task.skeleton, replace(params, search=0), torch.Generator().manual_seed(2), library).lineage is None
+    with pytest.raises(PlanningError, match="search must be"):
+        PlanParams(search=11)
+    with pytest.raises(PlanningError, match="search_moves"):
+        PlanParams(search_moves=-1)

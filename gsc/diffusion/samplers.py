@@ -1,6 +1,6 @@
 """Samplers: free functions with one signature over an `EpsFn` and a `CosineSchedule`.
 
-    sample_*(eps_fn, x_T, schedule, steps=..., generator=None, callback=None, *, corrector=None) -> x_0 (N, D)
+    sample_*(eps_fn, x_T, schedule, steps=..., generator=None, callback=None, *, corrector=None, search=None) -> x_0 (N, D)
 
 All three share one step: from the noise level (alpha, sigma) at t_i to (alpha', sigma') at
 t_{i+1}, given a data estimate d,
@@ -14,19 +14,25 @@ last two denoised estimates (Lu et al. 2022, Algorithm 2). The last step goes to
 (alpha', sigma') = (1, 0), so every sampler returns the final data estimate.
 
 `callback`, when given, receives {"x": x_t (N, D), "i": step, "t": float, "denoised": (N, D)} at
-every step, before the update. `corrector` adds Langevin MCMC steps between the steps (use it for
-composed chains); `generator` is needed by the ancestral sampler and by the corrector.
+every step, before the update, and "ancestors" (N,), the indices the population was resampled from
+there, or None. `corrector` adds Langevin MCMC steps between the steps (use it for composed chains);
+`search` (gsc.diffusion.smc.SMC) reweights and resamples the N samples as a population at its steps;
+`generator` is needed by the ancestral sampler, the corrector and the search.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
 from gsc.diffusion.schedule import CosineSchedule, EpsFn, time_grid
+
+if TYPE_CHECKING:
+    from gsc.diffusion.smc import SMC
 
 Callback = Callable[[dict], None]
 # (step i, denoised (N, D), previous denoised or None, log-SNR lambda at every grid point) -> d (N, D)
@@ -86,19 +92,27 @@ def _integrate(
     generator: torch.Generator | None,
     callback: Callback | None,
     corrector: Langevin | None,
+    search: SMC | None = None,
 ) -> Tensor:
-    if (eta > 0 or corrector is not None) and generator is None:
+    if (eta > 0 or corrector is not None or search is not None) and generator is None:
         raise ValueError("a stochastic sampler needs a torch.Generator (randomness is an argument)")
     grid = time_grid(steps, device=x.device, dtype=x.dtype)  # (steps + 1,)
     alpha, sigma = _levels(schedule, grid)
     lam = torch.log(alpha / sigma)  # log-SNR, +inf at the clean end
     previous = None
+    population = search.start(x.shape[0]) if search is not None else None
     for i in range(steps):
         t = grid[i].expand(x.shape[0])  # (N,)
         eps = eps_fn(x, t)  # (N, D)
         denoised = schedule.denoised(x, t, eps)  # (N, D)
+        ancestors = search.reweigh(population, i, denoised, generator) if search is not None else None
+        if ancestors is not None:  # resampled: the copies are moved apart at this level, then seen again
+            x, previous = x[ancestors], None  # the multistep history is not the moved copies'; a first-order step
+            x = _langevin_steps(eps_fn, x, t, sigma[i], search.moves, generator, eps[ancestors])
+            eps = eps_fn(x, t) if search.moves.steps else eps[ancestors]
+            denoised = schedule.denoised(x, t, eps)
         if callback is not None:
-            callback({"x": x, "i": i, "t": float(grid[i]), "denoised": denoised})
+            callback({"x": x, "i": i, "t": float(grid[i]), "denoised": denoised, "ancestors": ancestors})
         d = estimate(i, denoised, previous, lam)
         a, s, a_next, s_next = alpha[i], sigma[i], alpha[i + 1], sigma[i + 1]
         c = eta * (s_next / s) * (1.0 - (a / a_next) ** 2).clamp(min=0.0).sqrt()  # ancestral noise std
@@ -106,10 +120,18 @@ def _integrate(
         if eta > 0:
             x = x + c * _noise(x, generator)
         if corrector is not None and i + 1 < steps:
-            t_next = grid[i + 1].expand(x.shape[0])
-            for _ in range(corrector.steps):
-                x = x - (corrector.size / 2) * s_next * eps_fn(x, t_next) + corrector.size**0.5 * s_next * _noise(x, generator)
+            x = _langevin_steps(eps_fn, x, grid[i + 1].expand(x.shape[0]), s_next, corrector, generator)
         previous = denoised
+    return x
+
+
+def _langevin_steps(eps_fn: EpsFn, x: Tensor, t: Tensor, sigma: Tensor, langevin: Langevin, generator: torch.Generator,
+                    eps: Tensor | None = None) -> Tensor:
+    """`langevin.steps` Langevin steps at the level (t, sigma); `eps`, where given, is eps_fn(x, t) already."""
+    for _ in range(langevin.steps):
+        eps = eps_fn(x, t) if eps is None else eps
+        x = x - (langevin.size / 2) * sigma * eps + langevin.size**0.5 * sigma * _noise(x, generator)
+        eps = None
     return x
 
 
@@ -126,9 +148,10 @@ def sample_ancestral(
     callback: Callback | None = None,
     *,
     corrector: Langevin | None = None,
+    search: SMC | None = None,
 ) -> Tensor:
     """Ancestral DDPM sampling (DDIM with eta = 1); needs `generator` for the per-step noise."""
-    return _integrate(eps_fn, x_T, schedule, steps, _first_order, 1.0, generator, callback, corrector)
+    return _integrate(eps_fn, x_T, schedule, steps, _first_order, 1.0, generator, callback, corrector, search)
 
 
 def sample_ddim(
@@ -140,9 +163,10 @@ def sample_ddim(
     callback: Callback | None = None,
     *,
     corrector: Langevin | None = None,
+    search: SMC | None = None,
 ) -> Tensor:
     """Deterministic DDIM (eta = 0), the first-order solver of the probability-flow ODE."""
-    return _integrate(eps_fn, x_T, schedule, steps, _first_order, 0.0, generator, callback, corrector)
+    return _integrate(eps_fn, x_T, schedule, steps, _first_order, 0.0, generator, callback, corrector, search)
 
 
 def sample_dpmpp_2m(
@@ -154,9 +178,10 @@ def sample_dpmpp_2m(
     callback: Callback | None = None,
     *,
     corrector: Langevin | None = None,
+    search: SMC | None = None,
 ) -> Tensor:
     """DPM-Solver++ 2M (deterministic, second-order multistep); the default fast sampler, 10-20 steps."""
-    return _integrate(eps_fn, x_T, schedule, steps, _second_order_multistep, 0.0, generator, callback, corrector)
+    return _integrate(eps_fn, x_T, schedule, steps, _second_order_multistep, 0.0, generator, callback, corrector, search)
 
 
 Sampler = Callable[..., Tensor]

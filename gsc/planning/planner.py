@@ -38,12 +38,14 @@ import torch
 from gsc.diffusion.chain import compose_chain
 from gsc.diffusion.guidance import free_guided, guided
 from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
+from gsc.diffusion.smc import SMC
 from gsc.models.library import SkillLibrary
 from gsc.planning.constraints import Constraint, compile_constraints
 from gsc.planning.feasibility import all_passed, candidate_checks, rank
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.repairs import grasps_on_handle, places_from_states, refine_actions
 from gsc.planning.rollout import rollout
+from gsc.planning.search import log_potential, search_steps
 from gsc.world import encoding as E
 from gsc.world.scene import Scene
 from gsc.world.skeleton import Skeleton
@@ -58,6 +60,7 @@ class PlanningError(ValueError):
 
 
 CLEAR_PLACES = {"kind": "clear_places", "weight": 100.0}  # room for the hand where each place lets go
+SEARCH_MOVE_SIZE = 0.5  # the search's Langevin step, in units of the level's variance (tested in tests/test_diffusion_smc.py)
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,8 @@ class PlanParams:
     sampler: str = "fast"  # "fast" (DPM-Solver++ 2M) or "ancestral" (the paper's)
     steps: int | None = None  # default: 10 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
+    search: int = 0  # sampler steps at which the candidates are reweighted and resampled as a population (0: none)
+    search_moves: int = 1  # Langevin steps after each resampling, to part the copies
     start_guidance: float = 0.0  # classifier-free guidance on the start state, its weight w (0: none)
     candidates: int = 16
     rounds: int = 3  # draw up to this many batches of `candidates`, stopping at one with a chain that passes every check
@@ -98,6 +103,10 @@ class PlanParams:
             raise PlanningError(f"refine must be a whole number of steps in [0, 10000], got {self.refine!r}")
         if not 0 <= self.corrector <= 64:
             raise PlanningError(f"corrector must be a whole number of steps in [0, 64], got {self.corrector!r}")
+        if not 0 <= self.search <= self.num_steps:
+            raise PlanningError(f"search must be a whole number of sampler steps in [0, {self.num_steps}], got {self.search!r}")
+        if not 0 <= self.search_moves <= 16:
+            raise PlanningError(f"search_moves must be a whole number of steps in [0, 16], got {self.search_moves!r}")
         for g in (self.gamma, *(self.gammas or ())):
             if not (_is(g, float) and 0.0 <= g <= 1.0):
                 raise PlanningError(f"gamma must lie in [0, 1], got {g}")
@@ -163,6 +172,7 @@ class PlanParams:
 
 
 _KINDS = {"gamma": float, "alpha": float, "start_guidance": float, "sampler": str, "steps": (int, type(None)), "corrector": int,
+          "search": int, "search_moves": int,
           "candidates": int, "rounds": int, "refine": int, "rank_checks": bool, "rollout_check": bool,
           "places_from_states": bool, "grasps_on_handle": bool, "trace": bool}
 _KIND_NAMES = {float: "a number", str: "a string", int: "a whole number", bool: "true or false",
@@ -183,14 +193,17 @@ def _is(value, kind) -> bool:
 # The planners a result names. `paper`: the method as published (the composed chain with gamma,
 # guidance only by the constraints given, candidates ranked by the product of Q along the chain).
 # `full`: the paper's method with the physical checks, repairs, refinement and rounds (the defaults).
+# `search`: `full` with the candidates searched as a population inside the sampler (gsc.diffusion.smc).
 PRESETS: dict[str, dict] = {
     "paper": {"alpha": 1.0, "constraints": [], "candidates": 16, "rounds": 1, "rank_checks": False, "rollout_check": False,
               "refine": 0, "places_from_states": False, "grasps_on_handle": False},
     "full": {},
+    "search": {"search": 3},
 }
 PRESET_NOTES = {
     "paper": "the published method: chained scores with gamma, guidance by the given constraints, ranked by Q alone",
     "full": "the paper's method plus physical checks, rollout ranking, grasp and place repair, place refinement, up to 3 rounds",
+    "search": "full, with the candidates reweighted by what the ranking reads and resampled at 3 sampler steps (SMC)",
 }
 
 
@@ -210,6 +223,7 @@ class Plan:
     seconds: float = 0.0
     timings: dict = field(default_factory=dict)
     checks: dict[str, np.ndarray] | None = None  # name -> (N,) fraction of each physical check passed, per candidate
+    lineage: np.ndarray | None = None  # (steps, N) with the trace of a search: the candidate at the step before each came from
 
     @property
     def score(self) -> float:
@@ -240,8 +254,9 @@ class Plan:
 
 
 def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Generator, library: SkillLibrary,
-                 record=None) -> torch.Tensor:
-    """`params.candidates` denoised chains for the problem, (N, D), known parts exact."""
+                 record=None, timings: dict | None = None) -> torch.Tensor:
+    """`params.candidates` denoised chains for the problem, (N, D), known parts exact; with
+    `params.search`, searched as a population (`population_search`)."""
     missing = sorted({s.primitive for s in problem.skeleton} - set(library.models))
     if missing:
         raise PlanningError(f"no skill model for {missing}")
@@ -258,9 +273,27 @@ def sample_chain(problem: ChainProblem, params: PlanParams, generator: torch.Gen
     eps_fn = problem.known.wrap(eps_fn, schedule)
     x_T = torch.randn(params.candidates, problem.layout.dim, generator=generator)
     corrector = Langevin(params.corrector) if params.corrector else None
+    search = population_search(problem, params, library, {} if timings is None else timings)
     with torch.inference_mode(not guiding):
-        x0 = SAMPLERS[params.sampler](eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector)
+        x0 = SAMPLERS[params.sampler](eps_fn, x_T, schedule, params.num_steps, generator, record, corrector=corrector,
+                                      search=search)
     return problem.known.project(x0.detach()).clamp(-1.0, 1.0)
+
+
+def population_search(problem: ChainProblem, params: PlanParams, library: SkillLibrary, timings: dict) -> SMC | None:
+    """The SMC search of `params.search` sampler steps: each chain weighed by what the ranking reads of
+    its denoised estimate, repaired as drawn chains are (`gsc.planning.search.log_potential`); the time
+    it takes is added to `timings["search_s"]`."""
+    if not params.search:
+        return None
+
+    def reward(denoised: torch.Tensor) -> torch.Tensor:
+        with _timed(timings, "search_s"):
+            x0 = _repaired(problem, params, problem.known.project(denoised.detach()).clamp(-1.0, 1.0))
+            assessed = _assess(problem, x0, library, params.rollout_check, params.rank_checks, {})
+            return torch.as_tensor(log_potential(assessed))
+
+    return SMC(reward, search_steps(params.num_steps, params.search), moves=Langevin(params.search_moves, SEARCH_MOVE_SIZE))
 
 
 def plan(
@@ -279,10 +312,13 @@ def plan(
     generator = generator or torch.Generator().manual_seed(0)
     problem = build(scene, skeleton, params.link_gammas(len(tuple(skeleton))))
     frames: list[list[np.ndarray]] = []  # per round, per sampler step
+    lineages: list[list[np.ndarray]] = []  # per round, per sampler step: where each candidate came from
 
     def record(info: dict) -> None:
         if params.trace:
             frames[-1].append(problem.known.project(info["denoised"]).detach().numpy().astype(np.float32))
+            n, ancestors = info["denoised"].shape[0], info.get("ancestors")
+            lineages[-1].append(np.arange(n) if ancestors is None else ancestors.numpy())
         if callback is not None:
             callback(info)
 
@@ -291,6 +327,7 @@ def plan(
     checked = params.rank_checks or params.rounds > 1  # the checks are read only to rank or to stop drawing
     for _ in range(params.rounds):
         frames.append([])
+        lineages.append([])
         x0 = _draw(problem, params, generator, library, record, timings)
         batches.append(_assess(problem, x0, library, params.rollout_check, checked, timings))
         if all_passed(batches[-1]["checks"]).any():
@@ -304,8 +341,14 @@ def plan(
     return Plan(
         scene, problem.skeleton, params, actions[best], states[best], scores[best], actions, states, scores, ranking,
         np.concatenate([np.stack(f) for f in frames], axis=1) if params.trace else None, time.perf_counter() - start_time,
-        timings, checks,
+        timings, checks, _lineage(lineages, params.candidates) if params.trace and params.search else None,
     )
+
+
+def _lineage(lineages: list[list[np.ndarray]], n: int) -> np.ndarray:
+    """The rounds' lineages (per round, per step, (N,)) as one (steps, rounds N), each round's indices
+    shifted to where its candidates sit."""
+    return np.concatenate([np.stack(steps) + r * n for r, steps in enumerate(lineages)], axis=1)
 
 
 @contextlib.contextmanager
@@ -323,17 +366,23 @@ def _draw(problem: ChainProblem, params: PlanParams, generator: torch.Generator,
     """One batch of `params.candidates` chains: sampled, then (as asked) their hook grasps put on the
     handle, their places set from the states and refined; the time each part took is added to `timings`."""
     with _timed(timings, "sampling_s"):
-        x0 = sample_chain(problem, params, generator, library, record)
+        x0 = sample_chain(problem, params, generator, library, record, timings)
     with _timed(timings, "repairs_s"):
-        if params.grasps_on_handle:
-            x0 = grasps_on_handle(problem, x0)
-        if params.places_from_states:
-            x0 = places_from_states(problem, x0)
+        x0 = _repaired(problem, params, x0)
     if params.refine and params.constraints:
         with _timed(timings, "refine_s"):
             seen = rollout(problem, library, problem.layout.actions(x0))[0] if params.rollout_check else None
             log_h = compile_constraints(params.constraints, lambda x: TableChainView(problem, x))
             x0 = refine_actions(problem, x0, log_h, params.refine, seen)
+    return x0
+
+
+def _repaired(problem: ChainProblem, params: PlanParams, x0: torch.Tensor) -> torch.Tensor:
+    """The chains (N, D) with the repairs `params` asks for: hook grasps on the handle, places from the states."""
+    if params.grasps_on_handle:
+        x0 = grasps_on_handle(problem, x0)
+    if params.places_from_states:
+        x0 = places_from_states(problem, x0)
     return x0
 
 
