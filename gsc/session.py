@@ -3,7 +3,7 @@
 `session.json` (schema-versioned) holds the scene, the skeleton, the plan parameters (gamma,
 alpha, constraints, sampler, ...), the task it came from if any (its name, and the task itself, so a
 task from a file comes back whole), the goal, and the chosen plan (actions, per-step scores); `trace.npz` holds the arrays (every candidate's actions, states and scores, the
-ranking, and the denoising trace when recorded), read with `allow_pickle=False`. Loading checks
+ranking, the denoising trace when recorded and a search's lineage), read with `allow_pickle=False`. Loading checks
 everything and raises `SessionError` naming what is wrong, so a corrupt file never replaces a
 good state half-way.
 """
@@ -65,6 +65,8 @@ def from_plan(name: str, plan, task: str | None = None, task_spec: Task | None =
     arrays = {k: getattr(plan, k) for k in ARRAYS}
     if plan.trace is not None:
         arrays["trace"] = plan.trace
+    if plan.lineage is not None:
+        arrays["lineage"] = plan.lineage
     arrays.update({CHECK + name: values for name, values in (plan.checks or {}).items()})
     return Session(name, plan.scene, plan.skeleton, plan.params.to_json(), task, arrays, task_spec=task_spec,
                    goal=None if goal is None else tuple(goal))
@@ -175,6 +177,13 @@ def _load_arrays(directory: Path, doc: dict, K: int) -> dict[str, np.ndarray]:
             raise SessionError(f"{path}: {k} must hold one fraction in [0, 1] per candidate ({N}), got shape {arrays[k].shape}")
     if "trace" in arrays and (arrays["trace"].ndim != 3 or arrays["trace"].shape[1] != N):
         raise SessionError(f"{path}: trace has shape {arrays['trace'].shape}, expected (steps, {N}, D)")
+    if "lineage" in arrays:
+        steps = arrays["trace"].shape[0] if "trace" in arrays else None
+        lineage = arrays["lineage"]
+        if (lineage.ndim != 2 or lineage.shape[1] != N or lineage.shape[0] != steps or lineage.dtype.kind not in "iu"
+                or not np.all((lineage >= 0) & (lineage < N))):
+            raise SessionError(f"{path}: lineage must be whole candidate indices in [0, {N}) of shape (trace steps, {N}), "
+                               f"got {lineage.dtype} {lineage.shape}")
     return arrays
 
 

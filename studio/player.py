@@ -12,8 +12,11 @@ import time
 from collections import OrderedDict
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from studio import state as S
 from studio.chain import ChainFrame, chain_frame
+from studio.lineage import lineage_chart, search_line
 from studio.widgets import set_options
 
 if TYPE_CHECKING:
@@ -73,6 +76,11 @@ class PlayerPanel:
         with gui.add_folder("Candidates"):
             self.table = gui.add_markdown("")
             self.choice = gui.add_dropdown("Plan to run", ("rank 1",), initial_value="rank 1", disabled=True)
+        with gui.add_folder("Search", expand_by_default=False):
+            self.search = gui.add_markdown(search_line(None, 0))
+            self.lineage = gui.add_image(np.full((8, 8, 3), 255, np.uint8), label="Which candidates survived each step",
+                                         format="png", visible=False)
+        self._lineage_key: tuple | None = None
         self.playing = False
         self._thread: threading.Thread | None = None
         self._last_live = 0.0
@@ -141,6 +149,21 @@ class PlayerPanel:
             last = "the clean chain" if not trace.live and st.step == n - 1 else ("sampling..." if trace.live else "")
             self.where.content = f"Step **{st.step + 1}** of {n}" + (f" ({last})" if last else "")
         self._refresh_candidates()
+        self._refresh_search()
+
+    def _refresh_search(self) -> None:
+        """The search folder: what the population search did, and its lineage up to the player's step."""
+        st = self.studio.state
+        lineage = st.trace.lineage if st.trace is not None else None
+        self.search.content = search_line(lineage, st.step) if st.trace is not None else search_line(None, 0)
+        if lineage is None:
+            self.lineage.visible, self._lineage_key = False, None
+            return
+        shown = S.shown_candidates(st)
+        key = (st.trace.serial, st.step, tuple(shown))
+        if key != self._lineage_key:
+            self.lineage.image, self.lineage.visible = lineage_chart(lineage, st.step, shown), True
+            self._lineage_key = key
 
     def _refresh_candidates(self) -> None:
         plan = self.studio.state.plan

@@ -45,6 +45,7 @@ class Trace:
     spec: ChainSpec
     frames: list[np.ndarray]  # each (N, D), in sampler order; a finished plan's last frame is its clean result
     ranking: np.ndarray | None = None  # candidate indices best first, once the plan is ranked
+    lineage: np.ndarray | None = None  # (steps, N) a search's: the candidate at the step before each came from
     live: bool = True
     serial: int = field(default_factory=lambda: next(_TRACES))  # names this trace for caches (ids get reused)
 
@@ -507,7 +508,7 @@ def finish_plan(state: StudioState, plan: Plan) -> None:
     frames = list(plan.trace) if plan.trace is not None else []
     frames.append(spec.flat(plan.candidate_states, plan.candidate_actions))
     state.plan, state.rank = plan, 0
-    state.trace = Trace(spec, frames, np.asarray(plan.ranking), live=False)
+    state.trace = Trace(spec, frames, np.asarray(plan.ranking), plan.lineage, live=False)
     state.step = len(frames) - 1
 
 

@@ -22,6 +22,7 @@ def make_session(name="demo", with_plan=True) -> Session:
         "candidate_scores": rng.uniform(0, 1, (N, K)).astype(np.float32),
         "ranking": np.array([2, 0, 1]),
         "trace": rng.normal(size=(5, N, 100)).astype(np.float32),
+        "lineage": np.array([[0, 1, 2], [0, 1, 2], [1, 1, 2], [0, 1, 2], [2, 0, 0]]),
         "check_clear_picks": np.array([1.0, 0.5, 0.0]),
     }
     params = PlanParams(gamma=0.3, constraints=({"kind": "spread_placements", "weight": 1.0},)).to_json()
@@ -39,6 +40,7 @@ def test_round_trip(tmp_path):
     plan = Plan.from_arrays(back.scene, back.skeleton, PlanParams.from_json(back.params), back.plan, back.checks())
     assert plan.chosen == 2 and PlanParams.from_json(back.params).gamma == 0.3
     assert list(plan.checks) == ["clear_picks"] and np.array_equal(plan.checks["clear_picks"], [1.0, 0.5, 0.0])
+    assert np.array_equal(plan.lineage, s.plan["lineage"])
     assert list_sessions(tmp_path) == ["demo"]
     save(make_session("empty", with_plan=False), tmp_path)
     assert load(tmp_path / "empty").plan is None
@@ -56,6 +58,9 @@ def test_round_trip(tmp_path):
         (lambda d: (d / "trace.npz").write_bytes(b"garbage"), "unreadable"),
         (lambda d: np.savez(d / "trace.npz", ranking=np.array([0, 0, 1])), "missing arrays"),
         (lambda d: _edit_arrays(d, check_clear_picks=np.array([1.0, 2.0, 0.0])), "check_clear_picks must hold one fraction"),
+        (lambda d: _edit_arrays(d, lineage=np.array([[0, 1, 3]] * 5)), "lineage must be whole candidate indices"),
+        (lambda d: _edit_arrays(d, lineage=np.zeros((4, 3), dtype=int)), "lineage must be whole candidate indices"),
+        (lambda d: _edit_arrays(d, lineage=np.zeros((5, 3))), "lineage must be whole candidate indices"),
     ],
 )
 def test_corrupt_sessions_are_refused(tmp_path, damage, message):

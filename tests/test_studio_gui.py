@@ -17,6 +17,7 @@ from gsc.world.tasks import TASKS, dumps, load_task
 from studio import state as S
 from studio import task_files
 from studio.app import Studio, main
+from studio.lineage import resampled_steps
 from studio.params_panel import ELSEWHERE, WIDGETS, shown_value
 from gsc.models.untrained import untrained_library
 
@@ -167,7 +168,7 @@ def test_parameters_panel_builds_the_plan_parameters(studio):
 # Every PlanParams field through its widget, a value away from the full preset's (sampler before steps: switching resets them).
 THROUGH_WIDGETS = {"gamma": 0.35, "alpha": 2.5, "sampler": "ancestral", "steps": 17, "corrector": 2, "start_guidance": 1.5,
                    "candidates": 5, "rounds": 2, "rank_checks": False, "rollout_check": False, "refine": 7,
-                   "places_from_states": False, "grasps_on_handle": False}
+                   "places_from_states": False, "grasps_on_handle": False, "search": 3, "search_moves": 2}
 
 
 def test_every_plan_parameter_round_trips_through_the_parameters_tab(studio):
@@ -268,6 +269,24 @@ def test_plan_progress_player_and_candidates(studio):
         click(s.player.play)
     assert not s.player.playing and s.player.play.label == "Play"
     assert len(seen) > 2  # the player steps through the timeline
+
+
+def test_the_player_shows_which_candidates_the_search_kept(studio):
+    s = fresh(studio, "rearrangement_push/1", candidates=6, steps=8)
+    assert not s.player.lineage.visible and "No population search" in s.player.search.content
+    s.update_params(search=3)
+    plan = plan_now(s)
+    resampled = resampled_steps(plan.lineage)
+    assert plan.lineage.shape == (8, 6) and resampled  # an untrained chain's weights are far from even
+    assert s.player.lineage.visible and f"Resampled at steps {', '.join(str(i + 1) for i in resampled)}." in s.player.search.content
+    shown = s.player.lineage.image
+    s.player.timeline.value = resampled[0]
+    parents = len(set(plan.lineage[resampled[0]].tolist()))
+    assert f"6 candidates come from {parents} ({6 - parents} let go)" in s.player.search.content
+    assert not np.array_equal(s.player.lineage.image, shown)  # the step's marker moved
+    s.update_params(search=0)
+    plan_now(s)
+    assert not s.player.lineage.visible and "No population search" in s.player.search.content
 
 
 def test_a_second_plan_is_refused_cancel_and_live_streaming(studio):

@@ -246,7 +246,7 @@ class Plan:
         i = int(ranking[0])
         cand_a, cand_s, cand_q = (np.asarray(arrays[k]) for k in ("candidate_actions", "candidate_states", "candidate_scores"))
         return Plan(scene, skeleton, params, cand_a[i], cand_s[i], cand_q[i], cand_a, cand_s, cand_q, ranking, arrays.get("trace"),
-                    checks=checks)
+                    checks=checks, lineage=arrays.get("lineage"))
 
     def predicted_scene(self, k: int) -> Scene:
         """The predicted state after step k (0: the start) as a Scene."""
