@@ -208,10 +208,11 @@ def _study(args: argparse.Namespace) -> int:
         kwargs["presets"] = _names(args.presets)
         for preset in kwargs["presets"]:
             EvalConfig(task="hook_reach/1", preset=preset, plan=base.plan)  # a bad preset or plan fails before any trial
-    if args.name == "main":
+    if args.name in ("main", "search"):
         kwargs["tasks"] = _names(args.tasks) or tuple(_default_tasks())
         for task in kwargs["tasks"]:
             get(task)
+    if args.name == "main":
         kwargs["planners"] = _names(args.planners)
         for planner in kwargs["planners"]:
             EvalConfig(task="hook_reach/1", planner=planner, cem=base.cem)
@@ -291,8 +292,8 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                    help="execute-monitor-replan, or its baselines: open loop, or blind (the rehearsed motions replayed)")
     p.add_argument("--perturb-after", type=int, default=None, help="displace an object 5-10 cm after this step (1-based)")
     p.set_defaults(func=_eval)
-    st = sub.add_parser("study", help="an evaluation campaign: main table, held-out suite, constraints, gamma, closed loop")
-    st.add_argument("name", choices=["main", "heldout", "constraints", "gamma", "closed_loop"])
+    st = sub.add_parser("study", help="an evaluation campaign: main table, held-out suite, constraints, gamma, search, closed loop")
+    st.add_argument("name", choices=["main", "heldout", "constraints", "gamma", "search", "closed_loop"])
     st.add_argument("--split", default=None, choices=SPLITS, help="dev (the default) or test; results go under RESULTS/SPLIT")
     st.add_argument("--preset", default="full", choices=PRESETS, help="GSC's settings where the study does not set them")
     st.add_argument("--presets", default="full,paper", help="main, heldout: the GSC presets to run (comma-separated)")
@@ -302,7 +303,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--best-of", type=int, default=5)
     st.add_argument("--plan", default=None, help="GSC parameters as JSON")
     st.add_argument("--cem", default=None, help="CEM parameters as JSON")
-    st.add_argument("--tasks", default=None, help="main: comma-separated tasks (default: all ten)")
+    st.add_argument("--tasks", default=None, help="main, search: comma-separated tasks (default: all ten)")
     st.add_argument("--planners", default="gsc,random_cem,policy_cem", help="main: comma-separated planners")
     st.add_argument("--results", default="docs/results")
     st.add_argument("--models", default=None)

@@ -14,6 +14,7 @@ import pytest
 from gsc.eval import evaluate as ev
 from gsc.eval.evaluate import SPLITS, EvalConfig, EvalError, evaluate, trial_seed
 from gsc.eval.gamma_examples import make_examples
+from gsc.planning.planner import PlanParams
 from gsc.world.tasks import get
 from gsc.eval.report import build, markdown
 
@@ -186,6 +187,30 @@ def test_the_constraints_study_runs_each_packing_task_with_each_setting_under_th
     assert all(c.planner == "gsc" and c.trials == 3 for c in seen)
     assert json.loads((tmp_path / "constraints" / "summary.json").read_text()) == out
     assert out["constrained_packing/3"]["full"] == 0.9
+
+
+def test_the_search_study_gives_full_the_candidates_the_searchs_extra_time_buys(tmp_path, monkeypatch):
+    from gsc.eval import studies
+
+    seen = []
+    seconds = {"full": 2.0, "search": 3.1}
+
+    def fake_evaluate(config, runner=None):
+        seen.append(config)
+        key = "search" if config.params().search else "full"
+        return {"summary": {"success": 0.5 + 0.1 * len(seen), "best_of_k_success": 0.9, "planning_s_mean": seconds[key]}}
+
+    monkeypatch.setattr(studies, "evaluate", fake_evaluate)
+    base = EvalConfig(task="hook_reach/1", trials=3, plan={"candidates": 8})
+    out = studies.run_search(base, tmp_path, tasks=("rearrangement_push/3",))
+    assert [(c.preset, Path(c.out).relative_to(tmp_path).as_posix(), c.params().candidates) for c in seen] == [
+        ("full", "rearrangement_push_3/gsc_full.json", 8), ("search", "rearrangement_push_3/gsc_search.json", 8),
+        ("full", "search/rearrangement_push_3/full_equal_compute.json", 12)]  # 8 x 3.1 / 2.0, rounded
+    assert not seen[2].params().search and seen[1].params().search == PlanParams.preset("search").search
+    row = out["rearrangement_push/3"]
+    assert row["equal_compute_candidates"] == 12 and row["full_equal_compute"]["success"] == pytest.approx(0.8)
+    assert json.loads((tmp_path / "search" / "summary.json").read_text()) == out
+    assert studies.equal_compute_candidates(16, 1.0, 2.0) == 16  # a faster search still leaves full its own
 
 
 def test_splits_name_their_seeds_and_a_split_with_another_seed_is_refused():

@@ -29,6 +29,7 @@ PAPER = {
 SOURCES = {
     "full": ("gsc_full", "success"), "full_best_of_k": ("gsc_full", "best_of_k_success"),
     "paper": ("gsc_paper", "success"), "paper_best_of_k": ("gsc_paper", "best_of_k_success"),
+    "search": ("gsc_search", "success"), "search_best_of_k": ("gsc_search", "best_of_k_success"),
     "random_cem": ("random_cem", "success"), "policy_cem": ("policy_cem", "success"),
     "policy_shooting": ("policy_shooting", "success"),
 }

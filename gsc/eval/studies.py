@@ -12,6 +12,8 @@ tables. Every evaluation resumes where an interrupted run left it (gsc.eval.eval
 - `gamma`: hook_reach/2 and rearrangement_push/2 with the paper's method for gamma in {0, 0.25,
   0.5, 0.75, 1}, with how consistent the chains were with their actions and one failure of each kind
   drawn.
+- `search`: the `search` preset beside `full` and beside `full` with as many more candidates as the
+  search's extra planning time buys (the same trials), so a gain is the method's and not the budget's.
 - `closed_loop`: the perturbation protocol (an object displaced 5-10 cm after step 2) on
   hook_reach/1, constrained_packing/2 and rearrangement_push/1, with and without re-planning, and
   blind (the first plan's rehearsed motions replayed).
@@ -26,6 +28,7 @@ from pathlib import Path
 from gsc.eval.evaluate import EvalConfig, evaluate, label
 from gsc.eval.gamma_examples import make_examples
 from gsc.eval.report import task_dir
+from gsc.planning.planner import PlanParams
 from gsc.world.tasks import HELDOUT, TASKS
 
 PRESET_NAMES = ("full", "paper")
@@ -95,6 +98,33 @@ def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
     return out
 
 
+def run_search(base: EvalConfig, root: Path, tasks=tuple(TASKS), runner=None) -> dict:
+    """Per task: `full` and `search` (the main table's files), then `full` with its candidates scaled by
+    the ratio of their mean planning times (search/<task>/full_equal_compute.json); summary.json has
+    the three success rates, their planning times and the candidates the budget bought."""
+    out: dict = {}
+    for task in tasks:
+        runs = {}
+        for preset in ("full", "search"):
+            config = replace(base, task=task, task_file=None, planner="gsc", preset=preset)
+            runs[preset] = evaluate(replace(config, out=str(result_path(root, config))), runner=runner)["summary"]
+        candidates = equal_compute_candidates(PlanParams.preset("full", **base.plan).candidates, runs["search"]["planning_s_mean"],
+                                              runs["full"]["planning_s_mean"])
+        config = replace(base, task=task, task_file=None, planner="gsc", preset="full", plan={**base.plan, "candidates": candidates},
+                         out=str(root / "search" / task.replace("/", "_") / "full_equal_compute.json"))
+        runs["full_equal_compute"] = evaluate(config, runner=runner)["summary"]
+        out[task] = {key: {"success": s["success"], "best_of_k_success": s["best_of_k_success"], "planning_s_mean": s["planning_s_mean"]}
+                     for key, s in runs.items()}
+        out[task]["equal_compute_candidates"] = candidates
+    _write(root / "search" / "summary.json", out)
+    return out
+
+
+def equal_compute_candidates(candidates: int, search_s: float, full_s: float) -> int:
+    """The candidates `full` draws in the time the search took: its own scaled by the time ratio, never fewer."""
+    return max(candidates, int(round(candidates * search_s / full_s)))
+
+
 def run_closed_loop(base: EvalConfig, root: Path, runner=None) -> dict:
     out: dict = {}
     for task in LOOP_TASKS:
@@ -130,4 +160,4 @@ def _write(path: Path, data: dict) -> None:
 
 
 STUDIES = {"main": run_main, "heldout": run_heldout, "constraints": run_constraints, "gamma": run_gamma,
-           "closed_loop": run_closed_loop}
+           "search": run_search, "closed_loop": run_closed_loop}
