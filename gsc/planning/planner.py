@@ -198,12 +198,12 @@ PRESETS: dict[str, dict] = {
     "paper": {"alpha": 1.0, "constraints": [], "candidates": 16, "rounds": 1, "rank_checks": False, "rollout_check": False,
               "refine": 0, "places_from_states": False, "grasps_on_handle": False},
     "full": {},
-    "search": {"search": 3},
+    "search": {"search": 6},
 }
 PRESET_NOTES = {
     "paper": "the published method: chained scores with gamma, guidance by the given constraints, ranked by Q alone",
     "full": "the paper's method plus physical checks, rollout ranking, grasp and place repair, place refinement, up to 3 rounds",
-    "search": "full, with the candidates reweighted by what the ranking reads and resampled at 3 sampler steps (SMC)",
+    "search": "full, with the candidates reweighted by what the ranking reads and resampled at 6 of the 10 sampler steps (SMC)",
 }
 
 
