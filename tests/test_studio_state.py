@@ -518,3 +518,19 @@ def test_a_session_brings_back_a_task_from_a_file_and_its_edited_goal(state, tmp
     sessions_io.apply(fresh, sessions_io.read(saved))
     assert fresh.task == "custom/reach" and fresh.source == task and fresh.known["custom/reach"] == task
     assert fresh.goal == ["inworkspace(yellow_box)"] and fresh.scene == state.scene
+
+
+@given(n=st.integers(1, 12), steps=st.integers(1, 10), seed=st.integers(0, 2**16))
+@settings(max_examples=50, deadline=None)
+def test_a_candidates_ancestry_follows_the_lineage_back_to_the_first_step(n, steps, seed):
+    from studio.lineage import ancestry, resampled_steps
+
+    rng = np.random.default_rng(seed)
+    lineage = np.tile(np.arange(n), (steps, 1))
+    for i in rng.choice(steps, size=min(steps, 2), replace=False):
+        lineage[i] = np.sort(rng.integers(0, n, n))
+    for c in range(n):
+        path = ancestry(lineage, c, steps - 1)
+        assert len(path) == steps and path[-1] == c
+        assert all(path[i - 1] == lineage[i, path[i]] for i in range(1, steps))
+    assert set(resampled_steps(lineage)) == {i for i in range(steps) if not np.array_equal(lineage[i], np.arange(n))}
