@@ -211,6 +211,11 @@ def test_the_search_study_gives_full_the_candidates_the_searchs_extra_time_buys(
     assert row["equal_compute_candidates"] == 12 and row["full_equal_compute"]["success"] == pytest.approx(0.8)
     assert json.loads((tmp_path / "search" / "summary.json").read_text()) == out
     assert studies.equal_compute_candidates(16, 1.0, 2.0) == 16  # a faster search still leaves full its own
+    seen.clear()
+    seconds["search"] = 1.5
+    out = studies.run_search(base, tmp_path / "faster", tasks=("rearrangement_push/3",))
+    assert [c.preset for c in seen] == ["full", "search"]  # full is its own equal-compute run: not run twice
+    assert out["rearrangement_push/3"]["full_equal_compute"] == out["rearrangement_push/3"]["full"]
 
 
 def test_splits_name_their_seeds_and_a_split_with_another_seed_is_refused():

@@ -100,19 +100,20 @@ def run_gamma(base: EvalConfig, root: Path, runner=None) -> dict:
 
 def run_search(base: EvalConfig, root: Path, tasks=tuple(TASKS), runner=None) -> dict:
     """Per task: `full` and `search` (the main table's files), then `full` with its candidates scaled by
-    the ratio of their mean planning times (search/<task>/full_equal_compute.json); summary.json has
-    the three success rates, their planning times and the candidates the budget bought."""
+    the ratio of their mean planning times (search/<task>/full_equal_compute.json; `full` itself where
+    the search took no longer); summary.json has the three success rates, their planning times and the
+    candidates the budget bought."""
     out: dict = {}
     for task in tasks:
         runs = {}
         for preset in ("full", "search"):
             config = replace(base, task=task, task_file=None, planner="gsc", preset=preset)
             runs[preset] = evaluate(replace(config, out=str(result_path(root, config))), runner=runner)["summary"]
-        candidates = equal_compute_candidates(PlanParams.preset("full", **base.plan).candidates, runs["search"]["planning_s_mean"],
-                                              runs["full"]["planning_s_mean"])
+        own = PlanParams.preset("full", **base.plan).candidates
+        candidates = equal_compute_candidates(own, runs["search"]["planning_s_mean"], runs["full"]["planning_s_mean"])
         config = replace(base, task=task, task_file=None, planner="gsc", preset="full", plan={**base.plan, "candidates": candidates},
                          out=str(root / "search" / task.replace("/", "_") / "full_equal_compute.json"))
-        runs["full_equal_compute"] = evaluate(config, runner=runner)["summary"]
+        runs["full_equal_compute"] = runs["full"] if candidates == own else evaluate(config, runner=runner)["summary"]
         out[task] = {key: {"success": s["success"], "best_of_k_success": s["best_of_k_success"], "planning_s_mean": s["planning_s_mean"]}
                      for key, s in runs.items()}
         out[task]["equal_compute_candidates"] = candidates
