@@ -42,7 +42,7 @@ def test_capped_weights_sum_to_one_stay_under_the_cap_and_keep_the_ratios_below_
     assert abs(float(out.sum()) - 1.0) < 1e-9
     assert float(out.max()) <= bound * (1 + 1e-9)
     assert (out >= 0).all()
-    below = (out < bound * (1 - 1e-9)) & (w > 0)  # the entries the cap did not touch keep their proportions
+    below = (out < bound * (1 - 1e-9)) & (w > 1e-200)  # the entries the cap did not touch keep their proportions (subnormals aside)
     if below.sum() >= 2:
         ratio = out[below] / w[below]
         assert float(ratio.max() - ratio.min()) <= 1e-9 * float(ratio.max())

@@ -20,7 +20,10 @@ keep clear of the neighbours), then by the product over links of Q(s, s') on tho
 dynamics models (gsc.planning.rollout): the rollout's feasibility counts as one more check, so
 does the fraction of the strokes whose effect it shows (a pushed box under the rack), it says
 where strokes leave things for the clearance checks, and Q along it multiplies in. That catches
-chains whose predicted states the actions would not produce (`rank`). With `rounds` above one,
+chains whose predicted states the actions would not produce (`rank`). With `search` (the `search`
+preset) the candidates are searched as a population while they are sampled: at those sampler steps
+each is weighed by what the ranking reads of its denoised estimate and the population is resampled
+(`population_search`, gsc.diffusion.smc). With `rounds` above one,
 another batch of candidates is drawn while none drawn so far passes every check. The Plan keeps
 all of them, each one's checks, and, when asked, the trace: the denoised estimate of every node
 at every sampler step.
