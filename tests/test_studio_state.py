@@ -32,8 +32,8 @@ def state():
 
 # Every PlanParams field away from its default (the test below fails for a new field until it is added here).
 ODD = PlanParams(gamma=0.3, gammas=(0.1, 0.2, 0.3, 0.4), alpha=2.5, constraints=({"kind": "clear_places", "min_distance": 0.05},),
-                 sampler="ancestral", steps=17, corrector=2, start_guidance=1.5, candidates=5, rounds=2, rank_checks=False,
-                 rollout_check=False, refine=7, places_from_states=False, grasps_on_handle=False, trace=True)
+                 sampler="ancestral", steps=17, corrector=2, search=4, search_moves=2, start_guidance=1.5, candidates=5, rounds=2,
+                 rank_checks=False, rollout_check=False, refine=7, places_from_states=False, grasps_on_handle=False, trace=True)
 
 
 def test_skeleton_edits_are_validated_live(state):
