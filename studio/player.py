@@ -155,7 +155,7 @@ class PlayerPanel:
         """The search folder: what the population search did, and its lineage up to the player's step."""
         st = self.studio.state
         lineage = st.trace.lineage if st.trace is not None else None
-        self.search.content = search_line(lineage, st.step) if st.trace is not None else search_line(None, 0)
+        self.search.content = search_line(lineage, st.step)
         if lineage is None:
             self.lineage.visible, self._lineage_key = False, None
             return
