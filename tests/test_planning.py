@@ -304,15 +304,14 @@ def test_hook_grasps_are_put_on_the_handle_and_box_grasps_left_as_drawn(library)
 
 
 def test_refined_plans_are_those_of_the_distances_differentiated_at_every_point(library, monkeypatch):
-    """`clearance.distances` differentiates only each pair's nearest points: the plans stay bit for bit."""
+    """`clearance.Pairs` differentiates only each pair's nearest points, found by a rougher pass: the
+    plans are those of differentiating every point (up to float rounding)."""
     import gsc.planning.clearance as C
 
-    def dense(a, b):
-        n, ma, pa, _ = a.points.shape
-        mb, pb = b.points.shape[1:3]
-        a_to_b = b.signed_distance(a.points.reshape(n, ma * pa, 2)).reshape(n, ma, pa, mb).min(2).values
-        b_to_a = a.signed_distance(b.points.reshape(n, mb * pb, 2)).reshape(n, mb, pb, ma).min(2).values
-        return torch.minimum(a_to_b, b_to_a.transpose(1, 2))
+    def every_point(self, posed):
+        d = posed.distance_to(posed.points(self.point), self.rect[self.segment])  # (N, Q)
+        least = torch.stack([d[:, self.segment == g].min(1).values for g in range(len(self.rect))], 1)
+        return torch.minimum(least[:, 0::2], least[:, 1::2])
 
     params = PlanParams(rounds=1, candidates=4, steps=2, refine=20)
     for name in ("constrained_packing/2", "hook_reach/2"):
@@ -320,10 +319,12 @@ def test_refined_plans_are_those_of_the_distances_differentiated_at_every_point(
         scene = sample_scene(task, 1)
         fast = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
         with monkeypatch.context() as m:
-            m.setattr(C, "distances", dense)
+            m.setattr(C.Pairs, "__call__", every_point)
             slow = plan(scene, task.skeleton, params, torch.Generator().manual_seed(1), library)
-        np.testing.assert_array_equal(fast.candidate_actions, slow.candidate_actions)
-        np.testing.assert_array_equal(fast.candidate_states, slow.candidate_states)
+        np.testing.assert_allclose(fast.candidate_actions, slow.candidate_actions, rtol=0.0, atol=1e-5)
+        np.testing.assert_allclose(fast.candidate_states, slow.candidate_states, rtol=0.0, atol=1e-5)
+        assert not np.array_equal(fast.candidate_actions, plan(scene, task.skeleton, replace(params, refine=0),
+                                                               torch.Generator().manual_seed(1), library).candidate_actions)
         np.testing.assert_array_equal(fast.ranking, slow.ranking)
 
 

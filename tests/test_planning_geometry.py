@@ -9,7 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gsc.planning.clearance import Part, Rects, distances
+from gsc.planning.clearance import Layout, Pairs, Part
 from gsc.planning.feasibility import penetration
 from gsc.world import encoding as E
 from gsc.world import footprint as F
@@ -55,46 +55,62 @@ def test_penetration_of_an_encoded_state_agrees_with_the_predicates(bx, by, byaw
         assert -depth <= P.clearance(box, hook) + 1e-6
 
 
+def _posed(ps, poses=None):
+    """The pairs' rectangles as one layout: a's carried by source 0 (poses, or the origin), b's by source 1 at the origin."""
+    a, b = zip(*ps)
+    layout = Layout([Part(r) for r in a] + [Part(r) for r in b], [0] * len(a) + [1] * len(b))
+    xy, yaw = poses if poses is not None else (torch.zeros(1, 2), torch.zeros(1))
+    n = xy.shape[0]
+    posed = layout.pose(torch.stack([xy, torch.zeros(n, 2)], 1), torch.stack([yaw, torch.zeros(n)], 1))
+    return layout, posed, [(k, len(a) + k) for k in range(len(a))]
+
+
 @settings(max_examples=60, deadline=None)
 @given(pairs)
 def test_the_torch_distance_agrees_with_the_scalar_one(ps):
-    origin = (torch.zeros(1, 2), torch.zeros(1))  # each rectangle a part of an object at the world's origin
-    a, b = zip(*ps)
-    d = distances(Rects([(Part(r), *origin) for r in a]), Rects([(Part(r), *origin) for r in b]))[0]  # (Ma, Mb)
+    layout, posed, index = _posed(ps)
+    d = Pairs(layout, index)(posed)[0]  # (pairs,)
     for k, (ra, rb) in enumerate(ps):
         exact = F.distance(ra, rb)
         if exact > 1e-6:
-            assert abs(float(d[k, k]) - exact) < 1e-5  # float32
+            assert abs(float(d[k]) - exact) < 1e-5  # float32
         elif F.overlap(ra, rb):
-            assert float(d[k, k]) <= 1e-5
+            assert float(d[k]) <= 1e-5
 
 
-def _dense_distances(a: Rects, b: Rects) -> torch.Tensor:
-    """`distances` differentiated through every boundary point (how it was computed before)."""
-    n, ma, pa, _ = a.points.shape
-    mb, pb = b.points.shape[1:3]
-    a_to_b = b.signed_distance(a.points.reshape(n, ma * pa, 2)).reshape(n, ma, pa, mb).min(2).values
-    b_to_a = a.signed_distance(b.points.reshape(n, mb * pb, 2)).reshape(n, mb, pb, ma).min(2).values
-    return torch.minimum(a_to_b, b_to_a.transpose(1, 2))
+def _every_point(layout, posed, index) -> torch.Tensor:
+    """(N, pairs, points): every boundary point of each pair's two rectangles measured against the
+    other, differentiated (what `Pairs` gives the least of, differentiating only the nearest)."""
+    out = []
+    for a, b in index:
+        pa, pb = (torch.tensor(layout.point_indices(i)) for i in (a, b))
+        out.append(torch.cat([posed.distance_to(posed.points(pa), torch.full_like(pa, b)),
+                              posed.distance_to(posed.points(pb), torch.full_like(pb, a))], 1))
+    width = max(o.shape[1] for o in out)
+    return torch.stack([torch.cat([o, o[:, :1].expand(-1, width - o.shape[1])], 1) for o in out], 1)
 
 
 @settings(max_examples=30, deadline=None)
 @given(pairs, st.integers(0, 2**16))
-def test_distances_have_the_values_and_gradient_of_the_whole_comparison(ps, seed):
-    """Only the nearest points are differentiated; nothing else may change."""
-    a, b = zip(*ps)
+def test_pairs_have_the_values_and_gradient_of_the_whole_comparison(ps, seed):
+    """Only the nearest points are differentiated, found by a rougher pass: the least distance is
+    the whole comparison's and so is its gradient, wherever one point is the nearest by a margin."""
     g = torch.Generator().manual_seed(seed)
     poses = [(torch.rand(3, 2, generator=g) - 0.5).requires_grad_(True), (torch.rand(3, generator=g) * 6.0).requires_grad_(True)]
-
-    def measured(fn):
-        ra = Rects([(Part(r), poses[0], poses[1]) for r in a])
-        rb = Rects([(Part(r), torch.zeros(3, 2), torch.zeros(3)) for r in b])
-        d = fn(ra, rb)
-        return (d, *torch.autograd.grad(d.flatten(1).min(1).values.sum(), poses))
-
-    for got, want in zip(measured(distances), measured(_dense_distances)):
-        torch.testing.assert_close(got, want, rtol=0.0, atol=0.0)
+    layout, posed, index = _posed(ps, poses)
+    got = Pairs(layout, index)(posed)
+    every = _every_point(layout, posed, index)
+    want = every.min(-1).values
+    torch.testing.assert_close(got, want, rtol=0.0, atol=2e-6)
+    least = want.detach()[..., None]
+    clear = ~((every > least) & (every < least + 1e-5)).any(-1)  # (N, pairs): one point the nearest (else either's gradient is one)
+    for a, b in zip(torch.autograd.grad(got[clear].sum(), poses, retain_graph=True), torch.autograd.grad(want[clear].sum(), poses)):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)  # (a corner to a corner ties both ways: float32 apart)
     with torch.no_grad():
-        ra = Rects([(Part(r), poses[0], poses[1]) for r in a])
-        rb = Rects([(Part(r), torch.zeros(3, 2), torch.zeros(3)) for r in b])
-        torch.testing.assert_close(distances(ra, rb), _dense_distances(ra, rb), rtol=0.0, atol=0.0)
+        torch.testing.assert_close(Pairs(layout, index)(layout.pose(*_sources(poses))), want.detach(), rtol=0.0, atol=2e-6)
+
+
+def _sources(poses):
+    xy, yaw = poses
+    n = xy.shape[0]
+    return torch.stack([xy, torch.zeros(n, 2)], 1), torch.stack([yaw, torch.zeros(n)], 1)

@@ -120,18 +120,22 @@ class ChainLayout:
     def action(self, x: Tensor, k: int) -> Tensor:
         return x[..., self.action_slice(k)]  # (N, A)
 
+    def _blocks(self, x: Tensor) -> Tensor:
+        """The chain's first K blocks [s_{k-1}, a_k] (..., K, S + A); the last state follows them."""
+        K, S, A = self.num_links, self.state_dim, self.action_dim
+        return x[..., : K * (S + A)].unflatten(-1, (K, S + A))
+
     def states(self, x: Tensor) -> Tensor:
-        return torch.stack([self.state(x, k) for k in range(self.num_states)], dim=-2)  # (N, K + 1, S)
+        end = self.num_links * (self.state_dim + self.action_dim)
+        return torch.cat([self._blocks(x)[..., : self.state_dim], x[..., None, end:]], dim=-2)  # (N, K + 1, S)
 
     def actions(self, x: Tensor) -> Tensor:
-        return torch.stack([self.action(x, k) for k in range(1, self.num_links + 1)], dim=-2)  # (N, K, A)
+        return self._blocks(x)[..., self.state_dim :].contiguous()  # (N, K, A)
 
     def join(self, states: Tensor, actions: Tensor) -> Tensor:
         """Inverse of (states, actions): (N, K + 1, S), (N, K, A) -> (N, D)."""
-        parts = [states[..., 0, :]]
-        for k in range(self.num_links):
-            parts += [actions[..., k, :], states[..., k + 1, :]]
-        return torch.cat(parts, dim=-1)
+        blocks = torch.cat([states[..., : self.num_links, :], actions], dim=-1).flatten(-2)
+        return torch.cat([blocks, states[..., self.num_links, :]], dim=-1)
 
     def known_state(self, k: int, values: Tensor, dims: Sequence[int] | None = None) -> Known:
         """Hold state node k fixed to values (N or 1, S), in all its dims or only in `dims`."""

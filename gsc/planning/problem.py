@@ -11,6 +11,7 @@ arguments its primitive names in `moves`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ from torch import Tensor
 from gsc.diffusion.chain import ChainLayout, Link
 from gsc.diffusion.known import Known
 from gsc.models.skill import always_known
-from gsc.planning.clearance import place_clearance
+from gsc.planning.clearance import Clearance
 from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.scene import Scene
@@ -50,6 +51,11 @@ class ChainProblem:
     @property
     def num_links(self) -> int:
         return len(self.skeleton)
+
+    @functools.cached_property
+    def clearance(self) -> Clearance:
+        """The hand's room at each place as a function of the chain's actions and states (built once)."""
+        return Clearance(self.scene, self.skeleton)
 
     def row_of(self, obj: str) -> int:
         return 1 + E.canonical_order(self.scene).index(obj)
@@ -154,7 +160,7 @@ class TableChainView:
         far inside a rack's edges its object stays (m; gsc.planning.clearance)."""
         layout = self.problem.layout
         states = layout.states(self.x0).reshape(self.x0.shape[0], self.num_nodes, E.ROWS, E.F)
-        return place_clearance(self.problem.scene, self.problem.skeleton, layout.actions(self.x0), states)
+        return self.problem.clearance(layout.actions(self.x0), states)
 
     def placement(self, step: int) -> Tensor:
         """xy where place step `step` (1-based link number) puts its object: its position after the step."""

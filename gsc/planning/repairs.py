@@ -91,13 +91,15 @@ def _refine(problem: ChainProblem, x0: torch.Tensor, log_h, steps: int, seen: to
     kept = [k for k, step in enumerate(skeleton) if step.primitive == "place"
             and any(later.primitive in STROKES and later.args[0] == step.args[0] for later in skeleton[k + 1 :])]
     optimiser = torch.optim.Adam([actions], lr=REFINE_RATE)
-    for _ in range(steps):
+    for i in range(steps):
         optimiser.zero_grad()
         loss = -log_h(problem.layout.join(read, actions)).sum()
         if not loss.requires_grad:  # no constraint reads these actions (a chain without places): nothing moves
             return x0
         loss.backward()
         actions.grad[:, kept] = 0.0  # Adam's moments stay zero there: those actions do not move
+        if i == 0 and not actions.grad.any():
+            break  # nothing the constraints read may move: every step would leave every action as it is
         optimiser.step()
     refined = actions.detach().clamp(-1.0, 1.0)
     settled = settle_places(problem, refined.numpy(), states.numpy().reshape(x0.shape[0], -1, E.ROWS, E.F))
