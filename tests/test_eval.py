@@ -70,6 +70,7 @@ def test_report_builds_the_main_and_held_out_tables_from_the_test_split(tmp_path
     write("hook_reach/1", "gsc_full", 0.75, 1.0)
     write("hook_reach/1", "gsc_paper", 0.5, 0.75)
     write("hook_reach/1", "random_cem", 0.25)
+    write("hook_reach/1", "gsc_search", 1.0, 1.0)
     heldout = next(iter(HELDOUT))
     write(heldout, "gsc_full", 1.0, 1.0)
     summary = build(tmp_path)
@@ -78,17 +79,17 @@ def test_report_builds_the_main_and_held_out_tables_from_the_test_split(tmp_path
         "split": "test", "full": 0.75, "paper": 0.5, "full_best_of_k": 1.0, "trials": 4, "random_cem": 0.25}
     assert summary["heldout"] == [heldout] and summary["tasks"][heldout]["full"] == 1.0
     table = markdown(summary)
-    assert "| hook_reach/1 | 0.75 | 1.00 | 0.50 | 0.75 | 0.25 | pending | pending | 0.84 | 0.88 | 0.54 | 4 |" in table
-    assert f"| {heldout} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | 4 |" in table
+    assert "| hook_reach/1 | 0.75 | 1.00 | 0.50 | 0.75 | 1.00 | 1.00 | 0.25 | pending | pending | 0.84 | 0.88 | 0.54 | 4 |" in table
+    assert f"| {heldout} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | pending | pending | 4 |" in table
     assert json.loads((tmp_path / "summary.json").read_text()) == summary  # the test split's is the headline
     readme = (tmp_path / "test" / "headline.md").read_text()
-    assert "| hook_reach/1 | 0.75 | 1.00 | 0.50 | 0.75 | 0.84 | 4 |" in readme
-    assert f"| {heldout.split('/')[1]} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | 4 |" in readme
+    assert "| hook_reach/1 | 0.75 | 1.00 | 0.50 | 0.75 | 1.00 | 1.00 | 0.84 | 4 |" in readme
+    assert f"| {heldout.split('/')[1]} | {len(HELDOUT[heldout].skeleton)} | 1.00 | 1.00 | pending | pending | pending | pending | 4 |" in readme
     assert (tmp_path / "test" / "success.png").stat().st_size > 1000
     assert "step 2 pull: x (1)" in (tmp_path / "test" / "failures.md").read_text()
     write("hook_reach/2", "gsc_full", 0.5, 0.5)
     write("hook_reach/2", "policy_shooting", 0.5, trials=2)  # fewer trials: the trials column says both
-    assert "| hook_reach/2 | 0.50 | 0.50 | pending | pending | pending | pending | 0.50 | 0.84 | 0.82 | 0.40 | 4 / 2 |" in markdown(build(tmp_path))
+    assert "| hook_reach/2 | 0.50 | 0.50 | pending | pending | pending | pending | pending | pending | 0.50 | 0.84 | 0.82 | 0.40 | 4 / 2 |" in markdown(build(tmp_path))
 
 
 @pytest.mark.parametrize("mode", ["replan", "open", "blind"])

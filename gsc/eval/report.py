@@ -33,10 +33,10 @@ SOURCES = {
     "random_cem": ("random_cem", "success"), "policy_cem": ("policy_cem", "success"),
     "policy_shooting": ("policy_shooting", "success"),
 }
-MAIN_COLUMNS = (("full", "GSC full"), ("full_best_of_k", "full best-of-5"), ("paper", "GSC paper"),
-                ("paper_best_of_k", "paper best-of-5"), ("random_cem", "Random CEM"), ("policy_cem", "Policy CEM"),
-                ("policy_shooting", "policy shooting"))
-HELDOUT_COLUMNS = MAIN_COLUMNS[:4]
+GSC_COLUMNS = (("full", "GSC full"), ("full_best_of_k", "full best-of-5"), ("paper", "GSC paper"),
+               ("paper_best_of_k", "paper best-of-5"), ("search", "GSC search"), ("search_best_of_k", "search best-of-5"))
+MAIN_COLUMNS = GSC_COLUMNS + (("random_cem", "Random CEM"), ("policy_cem", "Policy CEM"), ("policy_shooting", "policy shooting"))
+HELDOUT_COLUMNS = GSC_COLUMNS
 
 
 def task_dir(root: Path, task: str) -> Path:
@@ -99,15 +99,15 @@ def markdown(summary: dict) -> str:
 
 
 def headline(summary: dict) -> str:
-    """The README's results: single-shot and best-of-5 of both presets beside the paper's GSC, then the
+    """The README's results: single-shot and best-of-5 of the GSC presets beside the paper's GSC, then the
     held-out suite (no paper figures: the paper never ran those skeletons)."""
-    cols = (("full", "GSC full"), ("full_best_of_k", "best-of-5"), ("paper", "GSC paper"), ("paper_best_of_k", "best-of-5"))
+    cols = tuple((key, "best-of-5" if key.endswith("best_of_k") else label) for key, label in GSC_COLUMNS)
     head = " | ".join(label for _, label in cols)
     main = [f"| task | {head} | paper's GSC | trials |", "|---|" + "---|" * (len(cols) + 2)]
     held = [f"| held-out task | steps | {head} | trials |", "|---|---|" + "---|" * (len(cols) + 1)]
     for task, row in summary["tasks"].items():
         cells = " | ".join(_cell(row, k) for k, _ in cols)
-        trials = " / ".join(dict.fromkeys(str(row[k]) for k in ("full_trials", "paper_trials") if k in row))  # full / paper where they differ
+        trials = " / ".join(dict.fromkeys(str(row[k]) for k in ("full_trials", "paper_trials", "search_trials") if k in row))  # where they differ
         if task in summary["heldout"]:
             held.append(f"| {task.split('/', 1)[1]} | {len(HELDOUT[task].skeleton)} | {cells} | {trials} |")
         else:
@@ -155,7 +155,7 @@ def failures_markdown(root: str | Path, split: str = "test", top: int = 4) -> st
              "planning on the chosen chain alone) with their success rate, beside the success rate of those that passed all.",
              ""]
     for task in (*TASKS, *HELDOUT):
-        for preset in ("full", "paper"):
+        for preset in ("full", "paper", "search"):
             result = _load(base, task, f"gsc_{preset}")
             if result is None:
                 continue

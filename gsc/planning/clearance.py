@@ -22,6 +22,12 @@ boundary (its corners and points at most `SPACING` apart) and its centre to the 
 they are apart, since the closest points of two convex polygons include a corner of one, and
 negative when they overlap (the centre keeps a gradient that separates two rectangles on top of
 each other).
+
+The skeleton fixes everything but the numbers: which rectangles there are, what poses each (a place
+action, a stroked row of the chain's states, the scene) and which pairs are compared at each place.
+`Clearance` works that out once (`ChainProblem.clearance`); a call then poses all of them and
+measures every pair of every place in one batch (`Pairs`), which is what lets the refinement take its
+steps quickly.
 """
 
 from __future__ import annotations
