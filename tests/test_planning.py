@@ -161,6 +161,23 @@ def test_refinement_of_a_chain_without_places_leaves_it_as_drawn(library):
     np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
 
 
+def test_refinement_stops_at_once_where_every_place_is_kept_as_drawn(library, monkeypatch):
+    """rearrangement_push/1's one place is the box's that the push then strokes: nothing may move, so
+    no Adam step is taken and the actions stay as drawn."""
+    task = TASKS["rearrangement_push/1"]
+    scene = sample_scene(task, 0)
+    params = PlanParams(rounds=1, refine=0, candidates=3, steps=2)
+    steps = []
+    monkeypatch.setattr(torch.optim.Adam, "step", lambda self, *a, **k: steps.append(1))
+    drawn = plan(scene, task.skeleton, params, torch.Generator().manual_seed(0), library)
+    refined = plan(scene, task.skeleton, replace(params, refine=50), torch.Generator().manual_seed(0), library)
+    np.testing.assert_array_equal(refined.candidate_actions, drawn.candidate_actions)
+    assert steps == []
+    other = TASKS["constrained_packing/2"]  # places that may move: every step is taken
+    plan(sample_scene(other, 0), other.skeleton, replace(params, refine=5), torch.Generator().manual_seed(0), library)
+    assert len(steps) == 5
+
+
 def test_places_from_states_set_the_hook_down_where_the_chain_has_it_for_its_next_pick(library):
     task = TASKS["rearrangement_push/2"]  # the hook set aside and picked again, the cyan box set aside for good, a push
     scene = sample_scene(task, 0)
