@@ -96,3 +96,16 @@ def test_the_one_registry_holds_every_kind_once_the_planning_constraints_are_imp
     code = "import gsc.planning.constraints as c; print(' '.join(sorted(c.Constraint.registry)))"
     out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["clear_places", "inside_region", "keep_away", "pin", "spread_placements"]
+
+
+def test_a_problems_clearance_built_under_inference_mode_still_differentiates():
+    problem = build(SCENE, SKELETON, [0.5] * len(SKELETON))
+    actions, states = torch.tensor(_actions(3)), torch.zeros(4, len(SKELETON) + 1, E.ROWS, E.F)
+    with torch.inference_mode():
+        first = problem.clearance(actions, states)[0]  # the first use builds it
+    moving = actions.clone().requires_grad_(True)
+    room = problem.clearance(moving, states)[0]
+    torch.testing.assert_close(room.detach(), first, rtol=0.0, atol=0.0)
+    finite = torch.isfinite(room)
+    room[finite].sum().backward()
+    assert moving.grad.abs().sum() > 0.0

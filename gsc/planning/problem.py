@@ -54,8 +54,10 @@ class ChainProblem:
 
     @functools.cached_property
     def clearance(self) -> Clearance:
-        """The hand's room at each place as a function of the chain's actions and states (built once)."""
-        return Clearance(self.scene, self.skeleton)
+        """The hand's room at each place as a function of the chain's actions and states (built once,
+        outside inference mode whatever the caller's: its constants are then fit for autograd later)."""
+        with torch.inference_mode(False):
+            return Clearance(self.scene, self.skeleton)
 
     def row_of(self, obj: str) -> int:
         return 1 + E.canonical_order(self.scene).index(obj)
