@@ -230,7 +230,7 @@ class Clearance:
         fixed: dict[str, int] = {}
         self._moved_rows: list[tuple[int, int, int]] = []  # (state node, row, symmetry)
         self._fixed: list[SceneObject] = []
-        index: dict[tuple[int, str], int] = {}  # (part, source) -> rectangle
+        index: dict[tuple, int] = {}  # (id of the part, its source) -> rectangle
         parts, sources = [], []
 
         def rectangle(part: Part, source: tuple) -> int:
