@@ -201,8 +201,8 @@ class Clearance:
             return  # nothing to measure: a call gives (N, 0) twice
         self._structure(scene, skeleton)
         place, pick = PRIMITIVES["place"], PRIMITIVES["pick"]
-        self._place_range = (torch.tensor(place.low), torch.tensor(place.high))
-        self._pick_range = (torch.tensor(pick.low), torch.tensor(pick.high))
+        self._place_range = _range(torch.tensor(place.low), torch.tensor(place.high))
+        self._pick_range = _range(torch.tensor(pick.low), torch.tensor(pick.high))
         ranges = [place.footprint_range(scene, skeleton[k].args[1]) for k in self.places]
         frames = [place.target_frame(scene, skeleton[k].args[1]) for k in self.places]
         self._footprint_low = torch.tensor([[x0, y0] for (x0, _), (y0, _) in ranges])  # (P, 2)
@@ -213,12 +213,13 @@ class Clearance:
         self._held = torch.stack(held) if held else torch.zeros(0, 4)  # the tool in the object's frame where no pick comes first
         self._fixed_xy = torch.tensor(np.array([o.pose.position[:2] for o in self._fixed]).reshape(-1, 2), dtype=torch.float32)
         self._fixed_yaw = torch.tensor([o.pose.yaw for o in self._fixed])
-        self._low, self._high = (torch.tensor(E.NORMALISATION[k], dtype=torch.float32) for k in ("low", "high"))
+        self._state_range = _range(*(torch.tensor(E.NORMALISATION[k], dtype=torch.float32) for k in ("low", "high")))
         targets = [scene.get(skeleton[k].args[1]) for k in self.places]
         objects = [scene.get(skeleton[k].args[0]) for k in self.places]
         self._top = torch.tensor([P.top_z(t) for t in targets])
         self._bottom = torch.tensor([O.bottom_offset(o.kind, o.size) for o in objects])
         self._picked = torch.tensor([k is not None for k in self._picks], dtype=torch.bool)
+        self._pick_steps = [k if k is not None else 0 for k in self._picks] if any(k is not None for k in self._picks) else None
         node, row, sym = zip(*self._moved_rows) if self._moved_rows else ((), (), ())
         self._moved_index = (torch.tensor(node, dtype=torch.long), torch.tensor(row, dtype=torch.long), torch.tensor(sym, dtype=torch.float32))
 
@@ -340,9 +341,8 @@ class Clearance:
         """Where each place action (N, P, 4) puts its object's origin: xy (N, P, 2), z (N, P), yaw (N, P)
         (`Place.object_pose` in torch, not clipped: a denoised estimate past the range keeps the
         gradient that brings it back; the target as the scene has it, no primitive moves a rack)."""
-        low, high = self._place_range
-        u, v, z, yaw = (low + (a + 1.0) / 2.0 * (high - low)).unbind(-1)
-        local = self._footprint_low + (torch.stack([u, v], -1) + 1.0) / 2.0 * self._footprint_span
+        u, v, z, yaw = _from_unit(a, *self._place_range).unbind(-1)
+        local = _from_unit(torch.stack([u, v], -1), self._footprint_low, self._footprint_span)
         xy = _rotate(self._frame_yaw, local) + self._frame_xy
         return xy, self._top + z + self._bottom, yaw + self._frame_yaw
 
@@ -350,19 +350,28 @@ class Clearance:
         """Where the tool is at each place: xy (N, P, 2), z (N, P) (no gradient: it sets the levels),
         yaw (N, P). It sits on the object where the pick before put it, or the scene's grasp of an
         object held from the start; that stays as drawn: the room is made by where the object goes."""
-        low, high = self._pick_range
         g = self._held.expand(actions.shape[0], -1, -1)
-        if any(pick is not None for pick in self._picks):
-            picked = [k if k is not None else 0 for k in self._picks]
-            grasps = low + (actions[:, picked].detach() + 1.0) / 2.0 * (high - low)
+        if self._pick_steps is not None:
+            grasps = _from_unit(actions[:, self._pick_steps].detach(), *self._pick_range)
             g = torch.where(self._picked[:, None], grasps, g)
         return xy + _rotate(yaw, g[..., :2]), (z + g[..., 2]).detach(), yaw + g[..., 3]
 
     def _moved(self, states: Tensor) -> tuple[Tensor, Tensor]:
         """xy (N, M, 2) and yaw (N, M) of the rows a stroke moved, where the chain's states put them."""
         node, row, sym = self._moved_index
-        physical = self._low + (states[:, node, row] + 1.0) / 2.0 * (self._high - self._low)  # (N, M, F)
+        physical = _from_unit(states[:, node, row], *self._state_range)  # (N, M, F)
         return physical[..., E.XY], torch.atan2(physical[..., E.SIN_YAW], physical[..., E.COS_YAW]) / sym
+
+
+def _range(low: Tensor, high: Tensor) -> tuple[Tensor, Tensor]:
+    """(low, high - low): what `_from_unit` takes."""
+    return low, high - low
+
+
+def _from_unit(x: Tensor, low: Tensor, span: Tensor) -> Tensor:
+    """Normalised values in [-1, 1] to physical ones, not clipped (as `Primitive.scale` and the state
+    normalisation, but a denoised estimate past the range keeps the gradient that brings it back)."""
+    return low + (x + 1.0) / 2.0 * span
 
 
 class _Rest:
