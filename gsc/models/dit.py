@@ -89,10 +89,14 @@ class Block(nn.Module):
         """The heads' weighted values (M, T, h), before the output projection. Softmax attention
         written out: over 17 tokens two batched matmuls are all it takes, and its backward
         (constraint guidance differentiates through the network) stays fast in bf16, where
-        PyTorch's fused CPU kernel is several times slower than the forward."""
+        PyTorch's fused CPU kernel is several times slower than the forward. q, k and v are made
+        contiguous in one copy (batched matmuls on strided heads run a few times slower) and the
+        softmax runs in fp32 whatever the network's precision (on CPU, bf16's softmax and its
+        backward are the slower ones)."""
         M, T, H = x.shape
-        q, k, v = self.qkv(x).reshape(M, T, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4)  # (M, heads, T, d)
-        weights = torch.softmax((q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5, dim=-1)  # (M, heads, T, T)
+        q, k, v = self.qkv(x).reshape(M, T, 3, self.heads, H // self.heads).permute(2, 0, 3, 1, 4).contiguous()  # (M, heads, T, d)
+        scores = (q @ k.transpose(-1, -2)).float() * q.shape[-1] ** -0.5  # (M, heads, T, T)
+        weights = torch.softmax(scores, dim=-1).to(v.dtype)
         return (weights @ v).transpose(1, 2).reshape(M, T, H)
 
     def forward(self, x: Tensor, c: Tensor, keep: Tensor | None = None) -> Tensor:
