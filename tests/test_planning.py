@@ -364,7 +364,7 @@ def test_refinement_runs_on_one_thread_with_the_same_result_and_gives_the_thread
     np.testing.assert_array_equal(one.ranking, two.ranking)
 
 
-def test_the_search_preset_resamples_its_population_and_keeps_the_lineage(library):
+def test_the_search_preset_resamples_its_first_population_and_keeps_the_lineage(library):
     task = TASKS["rearrangement_push/1"]
     scene = sample_scene(task, 0)
     params = PlanParams.preset("search", refine=0, candidates=6, steps=6, rounds=2, trace=True)
@@ -379,6 +379,8 @@ def test_the_search_preset_resamples_its_population_and_keeps_the_lineage(librar
         assert ((block >= 6 * r) & (block < 6 * r + 6)).all()
         untouched = [i for i in range(6) if i not in steps]
         assert (block[untouched] == np.arange(6 * r, 6 * r + 6)).all()  # only search steps resample
+    assert n == 12  # nothing in the first batch passes every check: a second is drawn, plain
+    assert (p.lineage[:, 6:] == np.arange(6, 12)).all() and p.timings["rounds"] == 2
     resampled = [i for i in steps if len(set(p.lineage[i, :6])) < 6]
     assert resampled  # an untrained chain's weights are far from even
     assert all(np.bincount(p.lineage[i, :6] % 6).max() <= 2 for i in resampled)  # a quarter of 6, rounded up

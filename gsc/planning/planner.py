@@ -24,7 +24,9 @@ chains whose predicted states the actions would not produce (`rank`). With `sear
 preset) the candidates are searched as a population while they are sampled: at those sampler steps
 each is weighed by what the ranking reads of its denoised estimate and the population is resampled
 (`population_search`, gsc.diffusion.smc). With `rounds` above one,
-another batch of candidates is drawn while none drawn so far passes every check. The Plan keeps
+another batch of candidates is drawn while none drawn so far passes every check; a search searches
+the first batch only, and a batch drawn after it found nothing is drawn plain: its population has
+gathered where nothing passes, and an independent batch is what is still unexplored. The Plan keeps
 all of them, each one's checks, and, when asked, the trace: the denoised estimate of every node
 at every sampler step.
 """
@@ -206,7 +208,8 @@ PRESETS: dict[str, dict] = {
 PRESET_NOTES = {
     "paper": "the published method: chained scores with gamma, guidance by the given constraints, ranked by Q alone",
     "full": "the paper's method plus physical checks, rollout ranking, grasp and place repair, place refinement, up to 3 rounds",
-    "search": "full, with the candidates reweighted by what the ranking reads and resampled at 6 of the 10 sampler steps (SMC)",
+    "search": "full, with the first batch's candidates reweighted by what the ranking reads and resampled at 6 of the 10"
+              " sampler steps (SMC)",
 }
 
 
@@ -328,10 +331,10 @@ def plan(
     timings = {"sampling_s": 0.0}
     batches = []
     checked = params.rank_checks or params.rounds > 1  # the checks are read only to rank or to stop drawing
-    for _ in range(params.rounds):
+    for r in range(params.rounds):
         frames.append([])
         lineages.append([])
-        x0 = _draw(problem, params, generator, library, record, timings)
+        x0 = _draw(problem, params if r == 0 else replace(params, search=0), generator, library, record, timings)
         batches.append(_assess(problem, x0, library, params.rollout_check, checked, timings))
         if all_passed(batches[-1]["checks"]).any():
             break
