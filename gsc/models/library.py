@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 
 from gsc.diffusion.schedule import CosineSchedule
+from gsc.memory import keep_freed_memory
 from gsc.models import checkpoint as ckpt
 from gsc.models.checkpoint import CheckpointError
 from gsc.models.classifier import ActionClassifier, ActionClassifierConfig, ClassifierConfig, SuccessClassifier
@@ -133,7 +134,9 @@ class SkillLibrary:
     @staticmethod
     def load(root: str | Path | None = None, skills=SKILLS, precision: str | None = None) -> "SkillLibrary":
         """The skills' checkpoints under `root` (default: the shipped ones); `precision` a key of
-        PRECISIONS, default `default_precision()`."""
+        PRECISIONS, default `default_precision()`. Sets the process's allocator for planning
+        (`keep_freed_memory`)."""
+        keep_freed_memory()
         root, precision = Path(root or DEFAULT_ROOT), resolve_precision(precision)
         models = {s: load_skill_model(s, root, PRECISIONS[precision]) for s in skills}
         return SkillLibrary(models, {s: load_classifier(s, root) for s in skills}, root, precision=precision)
