@@ -103,7 +103,8 @@ def test_pairs_have_the_values_and_gradient_of_the_whole_comparison(ps, seed):
     want = every.min(-1).values
     torch.testing.assert_close(got, want, rtol=0.0, atol=2e-6)
     least = want.detach()[..., None]
-    clear = ~((every > least) & (every < least + 1e-5)).any(-1)  # (N, pairs): one point the nearest (else either's gradient is one)
+    # (N, pairs): one point the nearest (else either's gradient is one; float32 ties them exactly at a corner's edge)
+    clear = (every < least + 1e-5).sum(-1) == 1
     for a, b in zip(torch.autograd.grad(got[clear].sum(), poses, retain_graph=True), torch.autograd.grad(want[clear].sum(), poses)):
         torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)  # (a corner to a corner ties both ways: float32 apart)
     with torch.no_grad():

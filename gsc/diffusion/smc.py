@@ -48,7 +48,7 @@ def capped(w: Tensor, cap: float) -> Tensor:
         rest = torch.where(fixed, 0.0, w)
         if rest.sum() <= 0:
             rest = (~fixed).double()
-        w = torch.where(fixed, torch.full_like(w, cap), rest * free / rest.sum())
+        w = torch.where(fixed, torch.full_like(w, cap), rest / rest.sum() * free)  # normalised first: subnormals keep their share
 
 
 def systematic(w: Tensor, generator: torch.Generator) -> Tensor:
