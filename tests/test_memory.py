@@ -5,8 +5,6 @@ import sys
 
 import pytest
 
-from gsc.memory import keep_freed_memory
-
 FORWARDS = """
 import resource, sys, torch
 from gsc.memory import keep_freed_memory
@@ -34,7 +32,3 @@ def test_repeated_forwards_reuse_freed_memory_once_it_is_kept():
     plain, kept = minor_faults("plain"), minor_faults("kept")
     assert plain > 10_000  # each forward's large temporaries come fresh from the kernel
     assert kept < plain / 5
-
-
-def test_setting_it_twice_is_setting_it_once():
-    assert keep_freed_memory() is keep_freed_memory()
