@@ -41,6 +41,16 @@ def test_round_trip(bx, by, byaw, hx, hy, hyaw, tx, ty):
     assert math.isclose(back.gripper, scene.gripper, abs_tol=1e-9)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=E.ROWS * E.F, max_size=E.ROWS * E.F))
+def test_one_objects_pose_decodes_as_in_the_whole_scene(values):
+    scene = scene_from(0.5, 0.0, 0.3, 0.6, -0.2, 0.0)
+    state = np.array(values).reshape(E.ROWS, E.F)
+    whole = E.decode(state, scene)
+    for o in scene.objects:
+        assert E.decode_pose(state, scene, o.name) == whole.get(o.name).pose
+
+
 @settings(max_examples=40, deadline=None)
 @given(xs, ys, yaws, xs, ys, yaws, st.booleans())
 def test_a_state_alone_gives_back_its_scene(bx, by, byaw, hx, hy, hyaw, holding):

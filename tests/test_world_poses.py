@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from gsc.world import footprint as F
 from gsc.world.poses import (
     Pose,
+    cross,
     from_matrix,
     from_pybullet,
     heading,
@@ -54,6 +55,12 @@ def test_compose_and_invert(a, b, p):
     ident = a * a.inverse()
     assert np.allclose(ident.position, 0.0, atol=1e-9) and same_rotation(ident.orientation, (1, 0, 0, 0))
     assert np.allclose(a.inverse().transform(a.transform(p)), p, atol=1e-9)
+
+
+@given(points, points)
+def test_cross_is_numpys_to_the_bit(a, b):
+    assert np.array_equal(cross(a, b), np.cross(a, b)) and np.array_equal(np.signbit(cross(a, b)), np.signbit(np.cross(a, b)))
+    assert np.array_equal(cross((0.0, 0.0, 1.0), b), np.cross((0.0, 0.0, 1.0), b))
 
 
 @given(quats)

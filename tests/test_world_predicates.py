@@ -110,6 +110,19 @@ def test_the_nearest_distance_is_the_smallest_of_all_pairs(pairs):
     assert F.nearest(pairs) == min((F.distance(a, b) for a, b in pairs), default=math.inf)
 
 
+offsets = st.lists(st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)), min_size=1, max_size=12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(rects, offsets, rects), max_size=8), st.lists(st.tuples(rects, rects), max_size=6))
+def test_a_sweep_measures_as_the_rectangles_made_at_each_of_its_points(swept, still):
+    """Exactly: the same corners, so the same least distance as the Rects built point by point."""
+    pairs = [(F.Sweep.along(r, path), other) for r, path, other in swept] + still
+    pointwise = [(F.Rect((float(dx + r.center[0]), float(dy + r.center[1])), r.half, r.yaw), other)
+                 for r, path, other in swept for dx, dy in path] + still
+    assert F.nearest(pairs) == F.nearest(pointwise) == min((F.distance(a, b) for a, b in pointwise), default=math.inf)
+
+
 def _boundary(r: F.Rect, n: int = 200) -> np.ndarray:
     c = r.corners()
     u = np.linspace(0.0, 1.0, n)[:, None, None]

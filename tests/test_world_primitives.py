@@ -176,6 +176,55 @@ def test_a_push_turned_into_the_racks_legs_is_not_clear(world):
     assert "rack was moved" in run(world, PUSH, held, args, PUSH.unscale(turned)).reason
 
 
+def _stroke_clearance_pose_by_pose(prim, scene, args, physical, held, end):
+    """What `HookStroke.clearance` measures, from a Pose and a SceneObject made at every point of the stroke."""
+    from dataclasses import replace
+
+    from gsc.world import footprint as F
+    from gsc.world import objects as O
+    from gsc.world.primitives.hook import STROKE_SAMPLE
+    from gsc.world.primitives.pick import hand_levels
+
+    obj, hook = scene.get(args[0]), scene.get(args[1])
+    start, stop = prim.hook_poses(scene, obj.name, physical)
+    travel = np.subtract(stop.position, start.position)
+    a = np.array(obj.pose.position)
+    b = a + travel if end is None else np.asarray(end, dtype=float)
+    levels = []
+    for f in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(travel) / STROKE_SAMPLE)) + 1)):
+        here = Pose.make(start.position + f * travel, start.orientation)
+        levels += [(r, 0.0, start.position[2] + O.HOOK_SIZE[2] / 2) for r in P.shapes(replace(hook, pose=here))]
+        levels += hand_levels(here * held.inverse())
+        carried = replace(obj, pose=Pose.make(a + f * (b - a), obj.pose.orientation))
+        levels += [(r, 0.0, P.top_z(obj)) for r in P.shapes(carried)]
+    legs = [leg for name in args[2:] for leg in P.legs(scene.get(name))]
+    low = [r for r, _, high in levels if high < O.RACK_CLEARANCE]
+    return min(P.nearest(levels, [o for o in scene.objects if o.name not in args]), F.nearest([(r, leg) for r in low for leg in legs]))
+
+
+_STROKE_SCENE = Scene((polar("rack", 0.8, 0.35, 0.3), polar("cyan_box", 0.62, 0.35), polar("red_box", 0.55, -0.3, 0.4),
+                       polar("blue_box", 0.75, -0.05), at("hook", 0.4, -0.05)))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from([("pull", ("red_box", "hook")), ("pull", ("blue_box", "hook")), ("push", ("cyan_box", "hook", "rack"))]),
+       st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), st.floats(-0.15, 0.05), st.floats(-0.3, 0.3),
+       st.one_of(st.none(), st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2))))
+def test_a_strokes_clearance_is_the_least_over_the_poses_along_it(case, params, grasp_x, grasp_yaw, end):
+    """Exactly the pose-by-pose measurement (the sweep moves each part without turning it), for the
+    hook grasped at different points of its handle, the stroked object carried or set at an end of its own."""
+    from gsc.world import objects as O
+
+    name, args = case
+    prim = PRIMITIVES[name]
+    grasp = PICK.on_handle(np.array([grasp_x, O.HOOK_HANDLE_Y, 0.0, grasp_yaw]))
+    held = PICK.grasp_pose(_STROKE_SCENE, "hook", grasp).inverse() * _STROKE_SCENE.get("hook").pose
+    physical = prim.scale(np.array(params))
+    stop = None if end is None else np.add(_STROKE_SCENE.get(args[0]).pose.position, (*end, 0.0))
+    measured = prim.clearance(_STROKE_SCENE, args, physical, held, stop)
+    assert measured == _stroke_clearance_pose_by_pose(prim, _STROKE_SCENE, args, physical, held, stop)
+
+
 @settings(max_examples=80, deadline=None)
 @given(st.sampled_from([("constrained_packing/2", "red_box", "rack"), ("rearrangement_push/1", "yellow_box", "table"),
                         ("hook_reach/1", "hook", "table")]),

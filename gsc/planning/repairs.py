@@ -46,7 +46,7 @@ def places_from_states(problem: ChainProblem, x0: torch.Tensor) -> torch.Tensor:
             continue
         obj, target = step.args
         for n in range(x0.shape[0]):
-            pose = E.decode(states[n, k + 1], problem.scene).get(obj).pose
+            pose = E.decode_pose(states[n, k + 1], problem.scene, obj)
             z = place.scale(actions[n, k].numpy())[2]
             actions[n, k] = torch.as_tensor(place.params_for(problem.scene, obj, target, pose, z), dtype=actions.dtype)
     return problem.layout.join(problem.layout.states(x0), actions)

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from gsc.world import objects as O
-from gsc.world.poses import Pose, heading, join_tilt_yaw, split_tilt_yaw, to_matrix
+from gsc.world.poses import Pose, cross, heading, join_tilt_yaw, split_tilt_yaw, to_matrix
 from gsc.world.scene import Grasp, Scene, SceneObject
 
 ROWS = 8
@@ -159,6 +159,13 @@ def decode(state: np.ndarray, template: Scene, normalized: bool = True) -> Scene
     return Scene(tuple(objs), tool, None, gripper, grasp)
 
 
+def decode_pose(state: np.ndarray, template: Scene, name: str) -> Pose:
+    """The pose of the template's object `name` in a normalised canonical-order state, as `decode`
+    reads it, without decoding the rest."""
+    i = template.names.index(name)
+    return _pose(denormalize(state[2 + i]), O.symmetry(template.objects[i].kind))
+
+
 def scene_of(state: np.ndarray, names: dict[int, str] | None = None) -> Scene:
     """The Scene a physical canonical-order state describes on its own: each object's kind and size
     from its row's static features, poses and what is held as `decode` reads them. Rows in `names`
@@ -194,6 +201,6 @@ def _tool_pose(position, up, yaw: float) -> Pose:
     x = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     x = x - np.dot(x, z) * z
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
+    y = cross(z, x)
     m = np.stack([x, y, z], axis=1)
     return Pose.from_matrix(np.block([[m, np.asarray(position, dtype=float).reshape(3, 1)], [np.zeros((1, 3)), 1.0]]))

@@ -143,14 +143,42 @@ def distance(a: Rect, b: Rect) -> float:
     return float(_distances(a._corners[None], a._axes[None], b._corners[None], b._axes[None])[0])
 
 
+@dataclass(frozen=True)
+class Sweep:
+    """A rectangle carried along a path without turning: its corners at every point of it (S, 4, 2)
+    and its axes (2, 2). A stroke's hook, hand and stroked object are sweeps."""
+
+    corners: np.ndarray
+    axes: np.ndarray
+
+    @staticmethod
+    def along(rect: Rect, path) -> "Sweep":
+        """`rect` moved by each of `path`'s offsets (S, 2): its centre goes to offset + centre, the
+        sum a pose's transform makes, so each point's corners are those of the Rect made there."""
+        centres = np.asarray(path, dtype=float) + np.asarray(rect.center, dtype=float)
+        return Sweep(corners(centres, np.asarray(rect.half, dtype=float), rect._axes), rect._axes)
+
+
+def _side(shapes, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (P, 4, 2) and axes (P, 2, 2) of one side of the pairs, a rectangle repeated to the
+    `rows` of its pair (a sweep's points against it)."""
+    corners = [s.corners if isinstance(s, Sweep) else s._corners[None] for s in shapes]
+    axes = np.array([s.axes if isinstance(s, Sweep) else s._axes for s in shapes])
+    points = np.array([len(c) for c in corners])
+    return np.repeat(np.concatenate(corners), np.repeat(rows // points, points), axis=0), np.repeat(axes, rows, axis=0)
+
+
 def nearest(pairs) -> float:
-    """The smallest `distance` over pairs of rectangles (inf for none): a stroke's sweep makes
-    hundreds of pairs, and they are measured together."""
+    """The smallest `distance` over pairs of rectangles or sweeps (every point of a sweep against
+    the other's; inf for none): a stroke makes hundreds of pairs, and they are measured together."""
     if not pairs:
         return math.inf
     a, b = zip(*pairs)
-    return float(_distances(np.array([r._corners for r in a]), np.array([r._axes for r in a]),
-                            np.array([r._corners for r in b]), np.array([r._axes for r in b])).min())
+    rows = np.array([max(len(s.corners) if isinstance(s, Sweep) else 1 for s in pair) for pair in pairs])
+    (ca, xa), (cb, xb) = _side(a, rows), _side(b, rows)
+    if not _separated(ca, xa, cb, xb).all():
+        return 0.0  # two overlap: `_distances` would measure the others only to take the least with 0
+    return float(np.minimum(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca)).min())
 
 
 def _segments_cross(p, q, a, b) -> bool:

@@ -98,6 +98,14 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def cross(a, b) -> np.ndarray:
+    """a x b of two 3-vectors: numpy's products and differences, without its overhead (poses are
+    made by the thousand)."""
+    a1, a2, a3 = (float(v) for v in a)
+    b1, b2, b3 = (float(v) for v in b)
+    return np.array([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1])
+
+
 def up_vector(q) -> np.ndarray:
     """The body's z axis in world coordinates."""
     return to_matrix(q)[:, 2]
@@ -109,7 +117,7 @@ def tilt_rotation(up) -> np.ndarray:
     up = up / np.linalg.norm(up)
     z = np.array([0.0, 0.0, 1.0])
     c = float(np.dot(z, up))
-    axis = np.cross(z, up)
+    axis = cross(z, up)
     s = float(np.linalg.norm(axis))
     if s < 1e-12:
         return np.array(IDENTITY) if c > 0 else np.array([0.0, 1.0, 0.0, 0.0])

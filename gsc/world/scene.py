@@ -206,6 +206,11 @@ def _finite(path: str, values) -> None:
         raise SceneError(path, f"must be finite numbers, got {list(values)}")
 
 
+def _close(a, b, atol: float = 1e-6, rtol: float = 1e-5) -> bool:
+    """np.allclose(a, b) of two short sequences, element by element (scenes are made by the thousand)."""
+    return len(a) == len(b) and all(abs(x - y) <= atol + rtol * abs(y) for x, y in zip(a, b))
+
+
 def validate(scene: Scene) -> None:
     """Raise SceneError for a scene that cannot exist; called on every construction."""
     if len(scene.objects) > MAX_OBJECTS:
@@ -224,7 +229,7 @@ def validate(scene: Scene) -> None:
             raise SceneError(f"{path}.kind", f"{o.kind!r} is not one of {list(O.MOVABLE_KINDS)}")
         _finite(f"{path}.size", o.size)
         fixed = O.fixed_size(o.kind)
-        if fixed is not None and not np.allclose(o.size, fixed, atol=1e-6):
+        if fixed is not None and not _close(o.size, fixed):
             raise SceneError(f"{path}.size", f"a {o.kind} is always {list(fixed)}, got {list(o.size)}")
         lo, hi = O.BOX_SIZE_LIMITS
         if o.kind == "box" and not all(lo <= s <= hi for s in o.size):

@@ -122,16 +122,19 @@ class HookStroke(Primitive):
         travel = np.subtract(stop.position, start.position)
         a = np.array(obj.pose.position)
         b = a + travel if end is None else np.asarray(end, dtype=float)  # the stroke runs level
+        f = np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(travel) / STROKE_SAMPLE)) + 1))[:, None]
+        hook_path, obj_path = (start.position + f * travel)[:, :2], (a + f * (b - a))[:, :2]  # (S, 2)
+        # nothing turns along the stroke: each part is its shape at the origin, turned, carried along its path
+        turned = Pose.make(np.zeros(3), start.orientation)
         hook_top = start.position[2] + O.HOOK_SIZE[2] / 2
-        levels = []
-        for f in np.linspace(0.0, 1.0, max(2, int(np.ceil(np.linalg.norm(travel) / STROKE_SAMPLE)) + 1)):
-            at = Pose.make(start.position + f * travel, start.orientation)
-            levels += [(r, 0.0, hook_top) for r in P.shapes(replace(hook, pose=at))]
-            levels += hand_levels(at * held.inverse())
-            levels += [(r, 0.0, P.top_z(obj)) for r in P.shapes(replace(obj, pose=Pose.make(a + f * (b - a), obj.pose.orientation)))]
+        levels = [(F.Sweep.along(r, hook_path), 0.0, hook_top) for r in P.shapes(replace(hook, pose=turned))]
+        hand = zip(hand_levels(turned * held.inverse()), hand_levels(Pose.make(start.position, start.orientation) * held.inverse()))
+        levels += [(F.Sweep.along(r, hook_path), low, high) for (r, _, _), (_, low, high) in hand]  # heights at the real pose
+        carried = replace(obj, pose=Pose.make(np.zeros(3), obj.pose.orientation))
+        levels += [(F.Sweep.along(r, obj_path), 0.0, P.top_z(obj)) for r in P.shapes(carried)]
         legs = [leg for name in args[2:] for leg in P.legs(scene.get(name))]  # a push's rack
-        low = [rect for rect, _, high in levels if high < O.RACK_CLEARANCE]  # what passes under its top
-        return min(P.nearest(levels, [o for o in scene.objects if o.name not in args]), F.nearest([(r, leg) for r in low for leg in legs]))
+        low = [sweep for sweep, _, high in levels if high < O.RACK_CLEARANCE]  # what passes under its top
+        return min(P.nearest(levels, [o for o in scene.objects if o.name not in args]), F.nearest([(s, leg) for s in low for leg in legs]))
 
     def heuristic(self, scene: Scene, args, rng: np.random.Generator) -> np.ndarray:
         return self.unscale(self.stroke(scene, args, self.theta))
