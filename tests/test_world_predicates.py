@@ -145,3 +145,9 @@ def test_rectangle_distance_and_overlap_agree_with_dense_boundary_points(a, b):
         assert d == 0.0 and (sampled <= spacing or a.contains(b.center) or b.contains(a.center))
     else:
         assert sampled - spacing <= d <= sampled + 1e-9
+
+
+def test_shapes_of_an_object_whose_fields_do_not_hash_are_measured_all_the_same():
+    hashable = box("red_box", 0.5, 0.1)
+    unhashable = make_object("red_box", Pose(np.array(hashable.pose.position), hashable.pose.orientation))
+    assert P.shapes(unhashable) == P.shapes(hashable) and P.shapes(hashable) is P.shapes(hashable)

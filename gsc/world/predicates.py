@@ -31,11 +31,19 @@ def footprint(o: SceneObject) -> F.Rect:
     return F.Rect((x, y), (o.size[0] / 2, o.size[1] / 2), o.pose.yaw)
 
 
-def shapes(o: SceneObject) -> list[F.Rect]:
+def shapes(o: SceneObject) -> tuple[F.Rect, ...]:
     """The object's solid parts seen from above: the hook's handle and head bars (its bounding box is
-    mostly empty), the footprint for everything else. Clearances are measured between these."""
+    mostly empty), the footprint for everything else. Clearances are measured between these. Kept
+    for the objects last asked about: the checks meet the same ones in every candidate."""
+    try:
+        return _kept_shapes(o)
+    except TypeError:  # fields that do not hash (an array for a position)
+        return _shapes(o)
+
+
+def _shapes(o: SceneObject) -> tuple[F.Rect, ...]:
     if o.kind != "hook":
-        return [footprint(o)]
+        return (footprint(o),)
     yaw = o.pose.yaw
     out = []
     for part in O.parts(o.kind, o.size):
@@ -44,13 +52,16 @@ def shapes(o: SceneObject) -> list[F.Rect]:
         along_x = abs(part.pose.position[1] - O.HOOK_HANDLE_Y) < 1e-9  # the handle runs along x
         half = (length, O.HOOK_RADIUS) if along_x else (O.HOOK_RADIUS, length)
         out.append(F.Rect((float(centre[0]), float(centre[1])), half, yaw))
-    return out
+    return tuple(out)
+
+
+_kept_shapes = functools.lru_cache(maxsize=4096)(_shapes)
 
 
 @functools.cache
 def local_shapes(kind: str, size: tuple) -> tuple[F.Rect, ...]:
     """The `shapes` of an object of this kind and size in its own frame."""
-    return tuple(shapes(SceneObject(kind, kind, size, Pose())))
+    return shapes(SceneObject(kind, kind, size, Pose()))
 
 
 def over_table(rect: F.Rect) -> bool:
