@@ -25,6 +25,18 @@ def test_every_skill_ships_its_models(shipped):
         assert shipped.dynamics(skill) is not None
 
 
+def test_the_loaded_weights_are_frozen_and_guidance_still_reaches_the_chain(shipped):
+    """Planning differentiates through the networks with respect to their inputs only."""
+    skill = shipped.models["place"]
+    frozen = [skill.net, shipped.classifiers["place"], shipped.dynamics("place"), shipped.critic("place")]
+    assert not any(p.requires_grad for m in frozen for p in m.parameters())
+    task = TASKS["constrained_packing/1"]
+    guided = PlanParams(rounds=1, refine=0, candidates=2, steps=3, alpha=1.0, constraints=({"kind": "spread_placements", "weight": 1.0},))
+    plain = dataclasses.replace(guided, alpha=0.0)
+    a, b = (plan(sample_scene(task, 0), task.skeleton, p, torch.Generator().manual_seed(0), shipped).candidate_actions for p in (guided, plain))
+    assert np.isfinite(a).all() and np.abs(a - b).max() > 1e-4  # the constraint's gradient moved the chain
+
+
 @pytest.mark.parametrize("name", sorted(TASKS))
 def test_plans_every_task_end_to_end(shipped, world, name):
     task = TASKS[name]

@@ -78,7 +78,8 @@ def load_skill_model(skill: str, root: str | Path | None = None, precision: torc
 
 
 def _load_small(skill: str, name: str, kind: str, model_cls, config_cls, root) -> torch.nn.Module:
-    """A classifier or dynamics checkpoint: config checked, weights loaded, eval mode."""
+    """A classifier or dynamics checkpoint: config checked, weights loaded, eval mode, frozen (they
+    are only ever run, never trained further)."""
     path = Path(root or DEFAULT_ROOT) / skill / name
     config = ckpt.read_config(path)
     ckpt.expect(config, "kind", kind, path)
@@ -86,7 +87,7 @@ def _load_small(skill: str, name: str, kind: str, model_cls, config_cls, root) -
     ckpt.expect(config, "normalisation", E.NORMALISATION, path)
     model = model_cls(_dataclass_from(config_cls, config.get("architecture"), path))
     ckpt.load_weights(path, model)
-    return model.eval()
+    return model.eval().requires_grad_(False)
 
 
 def load_classifier(skill: str, root: str | Path | None = None) -> SuccessClassifier:
@@ -135,8 +136,11 @@ class SkillLibrary:
     def load(root: str | Path | None = None, skills=SKILLS, precision: str | None = None) -> "SkillLibrary":
         """The skills' checkpoints under `root` (default: the shipped ones); `precision` a key of
         PRECISIONS, default `default_precision()`. Sets the process's allocator for planning
-        (`keep_freed_memory`)."""
+        (`keep_freed_memory`). The weights are frozen: planning differentiates through the score
+        networks with respect to their inputs only, and autograd then keeps nothing for the weights."""
         keep_freed_memory()
         root, precision = Path(root or DEFAULT_ROOT), resolve_precision(precision)
         models = {s: load_skill_model(s, root, PRECISIONS[precision]) for s in skills}
+        for m in models.values():
+            m.net.requires_grad_(False)
         return SkillLibrary(models, {s: load_classifier(s, root) for s in skills}, root, precision=precision)
