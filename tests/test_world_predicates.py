@@ -123,6 +123,15 @@ def test_a_sweep_measures_as_the_rectangles_made_at_each_of_its_points(swept, st
     assert F.nearest(pairs) == F.nearest(pointwise) == min((F.distance(a, b) for a, b in pointwise), default=math.inf)
 
 
+def test_two_sweeps_are_measured_point_by_point_and_must_have_as_many_points():
+    r = F.Rect((0.0, 0.0), (0.05, 0.05))
+    a = F.Sweep.along(r, [(0.0, 0.0), (0.3, 0.0)])
+    b = F.Sweep.along(r, [(0.3, 0.0), (0.0, 0.0)])  # the two pass each other
+    assert F.nearest([(a, b)]) == pytest.approx(0.2)  # at either end 0.3 apart, less the two halves
+    with pytest.raises(ValueError, match="as many points"):
+        F.nearest([(a, F.Sweep.along(r, [(0.0, 0.0)] * 3))])
+
+
 def _boundary(r: F.Rect, n: int = 200) -> np.ndarray:
     c = r.corners()
     u = np.linspace(0.0, 1.0, n)[:, None, None]

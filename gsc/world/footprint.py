@@ -2,7 +2,7 @@
 
 The one numpy implementation of rectangle geometry: `Rect` is the scalar form; `axes`, `corners`,
 `separation` and `nearest` work on arrays of rectangles at once (the planner's checks measure
-thousands). `gsc.planning.clearance` is the torch twin of `distance`, for gradients.
+thousands), and a `Sweep` is one rectangle at every point of a path (a stroke's parts). `gsc.planning.clearance` is the torch twin of `distance`, for gradients.
 """
 
 from __future__ import annotations
@@ -168,13 +168,21 @@ def _side(shapes, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.repeat(np.concatenate(corners), np.repeat(rows // points, points), axis=0), np.repeat(axes, rows, axis=0)
 
 
+def _points_of(pair) -> int:
+    """How many points a pair is measured at: a sweep's, or one for two rectangles."""
+    points = {len(s.corners) for s in pair if isinstance(s, Sweep)}
+    if len(points) > 1:
+        raise ValueError(f"two sweeps are measured point by point: they need as many points, got {sorted(points)}")
+    return points.pop() if points else 1
+
+
 def nearest(pairs) -> float:
     """The smallest `distance` over pairs of rectangles or sweeps (every point of a sweep against
     the other's; inf for none): a stroke makes hundreds of pairs, and they are measured together."""
     if not pairs:
         return math.inf
     a, b = zip(*pairs)
-    rows = np.array([max(len(s.corners) if isinstance(s, Sweep) else 1 for s in pair) for pair in pairs])
+    rows = np.array([_points_of(pair) for pair in pairs])
     (ca, xa), (cb, xb) = _side(a, rows), _side(b, rows)
     if not _separated(ca, xa, cb, xb).all():
         return 0.0  # two overlap: `_distances` would measure the others only to take the least with 0
