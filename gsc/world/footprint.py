@@ -2,7 +2,8 @@
 
 The one numpy implementation of rectangle geometry: `Rect` is the scalar form; `axes`, `corners`,
 `separation` and `nearest` work on arrays of rectangles at once (the planner's checks measure
-thousands), and a `Sweep` is one rectangle at every point of a path (a stroke's parts). `gsc.planning.clearance` is the torch twin of `distance`, for gradients.
+thousands), and a `Sweep` is one rectangle at every point of a path (a stroke's parts).
+`gsc.planning.clearance` is the torch twin of `distance`, for gradients.
 """
 
 from __future__ import annotations
