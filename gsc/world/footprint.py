@@ -125,15 +125,12 @@ def _points_to_polygon(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return np.sqrt(((ap - t[..., None] * ab[..., None, :, :]) ** 2).sum(-1)).min((-2, -1))
 
 
-def _distances(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> np.ndarray:
-    """`distance` of pairs of rectangles, corners (P, 4, 2) and axes (P, 2, 2) each, at once: (P,),
-    the points measured against edges only for the pairs the separating axis test finds apart."""
-    out = np.zeros(len(ca))
-    apart = _separated(ca, axes_a, cb, axes_b)
-    if apart.any():
-        a, b = ca[apart], cb[apart]
-        out[apart] = np.minimum(_points_to_polygon(a, b), _points_to_polygon(b, a))
-    return out
+def _least(ca: np.ndarray, axes_a: np.ndarray, cb: np.ndarray, axes_b: np.ndarray) -> float:
+    """The least `distance` over pairs of rectangles, corners (P, 4, 2) and axes (P, 2, 2) each: 0 as
+    soon as the separating axis test finds two overlapping, else the points measured against edges."""
+    if not _separated(ca, axes_a, cb, axes_b).all():
+        return 0.0
+    return float(np.minimum(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca)).min())
 
 
 def distance(a: Rect, b: Rect) -> float:
@@ -141,7 +138,7 @@ def distance(a: Rect, b: Rect) -> float:
 
     For disjoint convex polygons the closest pair always has a vertex of one of them.
     """
-    return float(_distances(a._corners[None], a._axes[None], b._corners[None], b._axes[None])[0])
+    return _least(a._corners[None], a._axes[None], b._corners[None], b._axes[None])
 
 
 @dataclass(frozen=True)
@@ -184,10 +181,7 @@ def nearest(pairs) -> float:
         return math.inf
     a, b = zip(*pairs)
     rows = np.array([_points_of(pair) for pair in pairs])
-    (ca, xa), (cb, xb) = _side(a, rows), _side(b, rows)
-    if not _separated(ca, xa, cb, xb).all():
-        return 0.0  # two overlap: `_distances` would measure the others only to take the least with 0
-    return float(np.minimum(_points_to_polygon(ca, cb), _points_to_polygon(cb, ca)).min())
+    return _least(*_side(a, rows), *_side(b, rows))
 
 
 def _segments_cross(p, q, a, b) -> bool:
