@@ -284,7 +284,7 @@ def candidate_checks(skeleton, scene: Scene, actions: np.ndarray, states: np.nda
     for name, check in WALKED_CHECKS.items():
         checks[name] = check(skeleton, scene, actions, moved, walked)
     if rollout_states is not None:
-        checks["effects_hold"] = effects_hold(skeleton, scene, rollout_states)
+        checks["effects_hold"] = effects_hold(skeleton, scene, rollout_states, walked)
     return {name: np.asarray(v, dtype=float) for name, v in checks.items()}
 
 
@@ -305,18 +305,19 @@ def rank(scores: np.ndarray, checks: dict[str, np.ndarray] | None, rollout_score
     return np.lexsort((-q, -passed))
 
 
-def effects_hold(skeleton, scene: Scene, states: np.ndarray) -> np.ndarray:
+def effects_hold(skeleton, scene: Scene, states: np.ndarray, walked: list | None = None) -> np.ndarray:
     """(N,) the fraction of the chain's strokes whose effect on their object holds at the state after
     them (canonical, (N, K + 1, rows, F): the rollout of the actions, where this check has its
     use): a pull leaves it in the workspace, a push under the rack (their symbolic effects; 1 for
     a chain without strokes). Places are left out: the place dynamics are too coarse at the rack's
-    edge to say whether a box stays on it."""
+    edge to say whether a box stays on it. `walked`, where given, is the walks of these states (a
+    stroke's scene after it is their decoding)."""
     claims = [(k, step) for k, step in enumerate(skeleton) if step.primitive in STROKES]
     if not claims:
         return np.ones(states.shape[0])
     held = np.zeros(states.shape[0])
     for n in range(states.shape[0]):
         for k, step in claims:
-            after, obj = E.decode(states[n, k + 1], scene), step.args[0]
+            after, obj = E.decode(states[n, k + 1], scene) if walked is None else walked[n][k][3], step.args[0]
             held[n] += P.inworkspace(after, obj) if step.primitive == "pull" else P.under(after, obj, step.args[2])
     return held / len(claims)
