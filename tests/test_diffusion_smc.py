@@ -66,17 +66,23 @@ def test_effective_size_is_n_for_equal_weights_and_one_for_a_single_weight():
     assert effective_size(torch.tensor([0.0, -1e4, -1e4])) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("sampler, steps", [(sample_ddim, 32), (sample_dpmpp_2m, 10)])
-def test_the_search_samples_the_prior_tilted_by_the_reward_where_plain_sampling_does_not(sampler, steps):
+@pytest.mark.parametrize("sampler, steps, parting, last, mean_error", [
+    (sample_ddim, 32, {"moves": Langevin(2, 0.5)}, 32, 0.15),
+    (sample_dpmpp_2m, 10, {"moves": Langevin(2, 0.5)}, 10, 0.15),
+    # parted by the next step's noise: the step to the clean level adds none, so the search ends a step before it
+    (sample_ddim, 32, {"moves": Langevin(0), "eta": 1.0}, 31, 0.2),
+])
+def test_the_search_samples_the_prior_tilted_by_the_reward_where_plain_sampling_does_not(sampler, steps, parting, last,
+                                                                                          mean_error):
     target, n = _tilted(), 4000
     g = torch.Generator().manual_seed(0)
     x_T = torch.randn(n, 2, generator=g, dtype=torch.float64)
     plain = sampler(PRIOR.eps_fn(SCHEDULE), x_T, SCHEDULE, steps, g)
-    search = SMC(_reward, tuple(range(steps // 2, steps)), cap=1.0, ess=1.0, moves=Langevin(2, 0.5))
+    search = SMC(_reward, tuple(range(steps // 2, last)), cap=1.0, ess=1.0, **parting)
     searched = sampler(PRIOR.eps_fn(SCHEDULE), x_T, SCHEDULE, steps, g, search=search)
     std = target.cov.diagonal().sqrt()
     assert float(((plain.mean(0) - target.mean) / std).abs().max()) > 1.0  # plain sampling follows the prior
-    assert float(((searched.mean(0) - target.mean) / std).abs().max()) < 0.15
+    assert float(((searched.mean(0) - target.mean) / std).abs().max()) < mean_error
     assert float(((torch.cov(searched.T) - target.cov) / torch.outer(std, std)).abs().max()) < 0.15
 
 
@@ -98,6 +104,26 @@ def test_the_cap_keeps_several_parents_where_one_sample_holds_nearly_all_the_wei
     assert len(set(ancestors.tolist())) == 13  # the other twelve slots go to twelve other chains, one each
 
 
+def test_an_ancestral_step_parts_the_copies_without_calling_the_network_again():
+    calls, seen = [], []
+    eps_fn = PRIOR.eps_fn(SCHEDULE)
+
+    def counted(x, t):
+        calls.append(len(x))
+        return eps_fn(x, t)
+
+    def reward(d: torch.Tensor) -> torch.Tensor:
+        return torch.where(torch.arange(len(d)) < 2, 0.0, -50.0).double()  # two chains take everything
+
+    g = torch.Generator().manual_seed(1)
+    search = SMC(reward, (5,), cap=0.5, moves=Langevin(0), eta=1.0)
+    sample_dpmpp_2m(counted, torch.randn(8, 2, generator=g, dtype=torch.float64), SCHEDULE, 10, g,
+                    lambda info: seen.append(info["x"].clone()), search=search)
+    assert len(calls) == 10  # one call a step: the copies are parted by the step's own noise
+    assert len(torch.unique(seen[5], dim=0)) == 2  # resampled at step 5: four copies of each of the two
+    assert len(torch.unique(seen[6], dim=0)) == 8  # after the ancestral step each copy is its own chain
+
+
 def test_a_population_whose_weights_stay_even_is_not_resampled():
     seen = []
     g = torch.Generator().manual_seed(0)
@@ -108,7 +134,7 @@ def test_a_population_whose_weights_stay_even_is_not_resampled():
 
 
 def test_search_settings_are_checked_and_randomness_is_an_argument():
-    for bad in ({"beta": -1.0}, {"beta": float("nan")}, {"cap": 0.0}, {"ess": 1.5}):
+    for bad in ({"beta": -1.0}, {"beta": float("nan")}, {"cap": 0.0}, {"ess": 1.5}, {"eta": 1.5}):
         with pytest.raises(ValueError, match="SMC needs"):
             SMC(_reward, (1,), **bad)
     with pytest.raises(ValueError, match="steps"):

@@ -62,7 +62,8 @@ def test_a_preset_and_every_field_survive_a_session_save_and_load(tmp_path):
 def test_the_search_preset_is_full_with_the_population_search_on():
     search = PlanParams.preset("search")
     assert search.preset_name() == "search" and search.search > 0
-    assert replace(search, search=0) == PlanParams.preset("full")
+    assert replace(search, search=0, search_moves=PlanParams().search_moves) == PlanParams.preset("full")
+    assert search.search_moves == 0  # its copies are parted by the sampler's next step, at no network call
 
 
 @given(steps=st.integers(1, 64), levels=st.integers(0, 64))

@@ -16,7 +16,8 @@ last two denoised estimates (Lu et al. 2022, Algorithm 2). The last step goes to
 `callback`, when given, receives {"x": x_t (N, D), "i": step, "t": float, "denoised": (N, D)} at
 every step, before the update, and "ancestors" (N,), the indices the population was resampled from
 there, or None. `corrector` adds Langevin MCMC steps between the steps (use it for composed chains);
-`search` (gsc.diffusion.smc.SMC) reweights and resamples the N samples as a population at its steps;
+`search` (gsc.diffusion.smc.SMC) reweights and resamples the N samples as a population at its steps
+(the step after a resampling takes at least the search's eta);
 `generator` is needed by the ancestral sampler, the corrector and the search.
 """
 
@@ -106,18 +107,20 @@ def _integrate(
         eps = eps_fn(x, t)  # (N, D)
         denoised = schedule.denoised(x, t, eps)  # (N, D)
         ancestors = search.reweigh(population, i, denoised, generator) if search is not None else None
+        step_eta = eta
         if ancestors is not None:  # resampled: the copies are moved apart at this level, then seen again
             x, previous = x[ancestors], None  # the multistep history is not the moved copies'; a first-order step
             x = _langevin_steps(eps_fn, x, t, sigma[i], search.moves, generator, eps[ancestors])
             eps = eps_fn(x, t) if search.moves.steps else eps[ancestors]
             denoised = schedule.denoised(x, t, eps)
+            step_eta = max(eta, search.eta)
         if callback is not None:
             callback({"x": x, "i": i, "t": float(grid[i]), "denoised": denoised, "ancestors": ancestors})
         d = estimate(i, denoised, previous, lam)
         a, s, a_next, s_next = alpha[i], sigma[i], alpha[i + 1], sigma[i + 1]
-        c = eta * (s_next / s) * (1.0 - (a / a_next) ** 2).clamp(min=0.0).sqrt()  # ancestral noise std
+        c = step_eta * (s_next / s) * (1.0 - (a / a_next) ** 2).clamp(min=0.0).sqrt()  # ancestral noise std
         x = a_next * d + (s_next**2 - c**2).clamp(min=0.0).sqrt() * (x - a * d) / s
-        if eta > 0:
+        if step_eta > 0:
             x = x + c * _noise(x, generator)
         if corrector is not None and i + 1 < steps:
             x = _langevin_steps(eps_fn, x, grid[i + 1].expand(x.shape[0]), s_next, corrector, generator)

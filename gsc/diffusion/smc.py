@@ -10,7 +10,9 @@ Resampling is systematic, on the weights capped so that no sample fills more tha
 population (a few good chains are kept instead of one winner cloned); each copy carries the ratio of
 its true weight to the capped one as its log-weight, so the weights stay proper. It happens only when
 the effective sample size falls below `ess` of N. After it, `moves` Langevin steps at that noise level
-(the composed score's MCMC correction, `Langevin`) let the copies of one parent part.
+(the composed score's MCMC correction, `Langevin`) let the copies of one parent part; or, with no
+moves and `eta` 1, the sampler's next step is the ancestral one (the DDPM posterior), whose noise
+parts them at no network call (one Langevin step costs one).
 """
 
 from __future__ import annotations
@@ -80,12 +82,15 @@ class SMC:
     cap: float = 0.25
     ess: float = 0.5
     moves: Langevin = Langevin(steps=1, size=0.5)
+    eta: float = 0.0  # the sampler step after a resampling takes this much of the ancestral noise (1: DDPM's posterior)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.beta) and self.beta >= 0):
             raise ValueError(f"SMC needs a finite beta >= 0, got {self.beta}")
         if not 0.0 < self.cap <= 1.0 or not 0.0 <= self.ess <= 1.0:
             raise ValueError(f"SMC needs 0 < cap <= 1 and 0 <= ess <= 1, got cap {self.cap}, ess {self.ess}")
+        if not 0.0 <= self.eta <= 1.0:
+            raise ValueError(f"SMC needs 0 <= eta <= 1, got {self.eta}")
         if any(s < 0 for s in self.steps):
             raise ValueError(f"SMC steps must be sampler steps >= 0, got {self.steps}")
 

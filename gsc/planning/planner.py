@@ -80,7 +80,7 @@ class PlanParams:
     steps: int | None = None  # default: 10 fast, 128 ancestral
     corrector: int = 0  # Langevin steps per noise level
     search: int = 0  # sampler steps at which the candidates are reweighted and resampled as a population (0: none)
-    search_moves: int = 1  # Langevin steps after each resampling, to part the copies
+    search_moves: int = 1  # Langevin steps after each resampling, to part the copies (0: the step after it is ancestral)
     start_guidance: float = 0.0  # classifier-free guidance on the start state, its weight w (0: none)
     candidates: int = 16
     rounds: int = 3  # draw up to this many batches of `candidates`, stopping at one with a chain that passes every check
@@ -203,13 +203,13 @@ PRESETS: dict[str, dict] = {
     "paper": {"alpha": 1.0, "constraints": [], "candidates": 16, "rounds": 1, "rank_checks": False, "rollout_check": False,
               "refine": 0, "places_from_states": False, "grasps_on_handle": False},
     "full": {},
-    "search": {"search": 6},
+    "search": {"search": 3, "search_moves": 0},
 }
 PRESET_NOTES = {
     "paper": "the published method: chained scores with gamma, guidance by the given constraints, ranked by Q alone",
     "full": "the paper's method plus physical checks, rollout ranking, grasp and place repair, place refinement, up to 3 rounds",
-    "search": "full, with the first batch's candidates reweighted by what the ranking reads and resampled at 6 of the 10"
-              " sampler steps (SMC)",
+    "search": "full, with the first batch's candidates reweighted by what the ranking reads and resampled at 3 of the 10"
+              " sampler steps (SMC), the copies parted by the next step's noise",
 }
 
 
@@ -299,7 +299,8 @@ def population_search(problem: ChainProblem, params: PlanParams, library: SkillL
             assessed = _assess(problem, x0, library, params.rollout_check, params.rank_checks, {})
             return torch.as_tensor(log_potential(assessed))
 
-    return SMC(reward, search_steps(params.num_steps, params.search), moves=Langevin(params.search_moves, SEARCH_MOVE_SIZE))
+    return SMC(reward, search_steps(params.num_steps, params.search), moves=Langevin(params.search_moves, SEARCH_MOVE_SIZE),
+               eta=0.0 if params.search_moves else 1.0)
 
 
 def plan(
