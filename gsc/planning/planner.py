@@ -46,7 +46,8 @@ from gsc.diffusion.samplers import Langevin, sample_ancestral, sample_dpmpp_2m
 from gsc.diffusion.smc import SMC
 from gsc.models.library import SkillLibrary
 from gsc.planning.constraints import Constraint, compile_constraints
-from gsc.planning.feasibility import all_passed, candidate_checks, rank
+from gsc.planning.check_pool import checks_in_parts
+from gsc.planning.feasibility import all_passed, rank
 from gsc.planning.problem import ChainProblem, TableChainView, build
 from gsc.planning.repairs import grasps_on_handle, places_from_states, refine_actions
 from gsc.planning.rollout import rollout
@@ -396,8 +397,8 @@ def _repaired(problem: ChainProblem, params: PlanParams, x0: torch.Tensor) -> to
 def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, rollout_check: bool, checked: bool,
             timings: dict) -> dict:
     """What ranking reads of a batch of chains (N, D): their actions, states and Q scores, the rollout's
-    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`; else none); the
-    time each part took is added to `timings`."""
+    Q scores (when asked) and, when `checked`, every physical check (`candidate_checks`, on as many
+    processes as torch has threads; else none); the time each part took is added to `timings`."""
     N, K = x0.shape[0], problem.num_links
     states = problem.layout.states(x0).numpy().reshape(N, K + 1, E.ROWS, E.F)
     action_tensor = problem.layout.actions(x0)
@@ -410,7 +411,7 @@ def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, roll
     with _timed(timings, "q_s"):
         scores = score_candidates(problem, x0, library)
     with _timed(timings, "checks_s"):
-        checks = candidate_checks(problem.skeleton, problem.scene, actions, states, r_states) if checked else {}
+        checks = checks_in_parts(problem.skeleton, problem.scene, actions, states, r_states, torch.get_num_threads()) if checked else {}
     return {"actions": actions, "states": states, "scores": scores, "rollout_scores": r_scores, "checks": checks}
 
 
