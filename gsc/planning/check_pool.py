@@ -11,6 +11,7 @@ here and a fresh worker is started at the next.
 
 from __future__ import annotations
 
+import atexit
 import os
 import pickle
 import subprocess
@@ -85,10 +86,18 @@ def _started(count: int) -> list[subprocess.Popen]:
 
 
 def _stop_workers() -> None:
+    """Every worker ended (its stdin closed; killed where it does not end within 5 s) and reaped."""
     for worker in _workers:
-        worker.kill()
-        worker.wait()
+        try:
+            worker.stdin.close()
+            worker.wait(5)
+        except (OSError, subprocess.TimeoutExpired):
+            worker.kill()
+            worker.wait()
     _workers.clear()
+
+
+atexit.register(_stop_workers)  # reaped by the process that started them, not left to whatever adopts orphans
 
 
 def _serve() -> None:
