@@ -60,7 +60,8 @@ WIDGETS = {
     "corrector": Widget("Langevin steps", "Langevin corrector steps per noise level", 0, 64, 1),
     "search": Widget("Search steps", "Sampler steps at which the candidates are reweighted by what the ranking reads and "
                      "resampled as a population (0: none)", 0, 64, 1),
-    "search_moves": Widget("Search moves", "Langevin steps after each resampling, to part the copies (0: the next sampler step's noise parts them)", 0, 16, 1),
+    "search_moves": Widget("Search moves", "Langevin steps after each resampling, to part the copies (0: the next sampler "
+                           "step's noise parts them)", 0, 16, 1),
     "start_guidance": Widget("start guidance", "Classifier-free guidance on the start state: samples follow where things are "
                              "more closely", 0.0, 5.0, 0.1, slider=True),
     "candidates": Widget("Candidates", "Chains sampled at once and ranked", 1, 256, 1),

@@ -108,7 +108,7 @@ def _integrate(
         denoised = schedule.denoised(x, t, eps)  # (N, D)
         ancestors = search.reweigh(population, i, denoised, generator) if search is not None else None
         step_eta = eta
-        if ancestors is not None:  # resampled: the copies are moved apart at this level, then seen again
+        if ancestors is not None:  # resampled: the copies are moved apart at this level and seen again, or parted by this step
             x, previous = x[ancestors], None  # the multistep history is not the moved copies'; a first-order step
             x = _langevin_steps(eps_fn, x, t, sigma[i], search.moves, generator, eps[ancestors])
             eps = eps_fn(x, t) if search.moves.steps else eps[ancestors]

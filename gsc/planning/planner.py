@@ -411,7 +411,8 @@ def _assess(problem: ChainProblem, x0: torch.Tensor, library: SkillLibrary, roll
     with _timed(timings, "q_s"):
         scores = score_candidates(problem, x0, library)
     with _timed(timings, "checks_s"):
-        checks = checks_in_parts(problem.skeleton, problem.scene, actions, states, r_states, torch.get_num_threads()) if checked else {}
+        checks = (checks_in_parts(problem.skeleton, problem.scene, actions, states, r_states, torch.get_num_threads())
+                  if checked else {})
     return {"actions": actions, "states": states, "scores": scores, "rollout_scores": r_scores, "checks": checks}
 
 
