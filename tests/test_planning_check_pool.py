@@ -18,6 +18,7 @@ from gsc.world import encoding as E
 from gsc.world.primitives import PRIMITIVES
 from gsc.world.skeleton import parse
 from gsc.world.tasks import TASKS, sample_scene
+from test_runner import _alive  # a zombie is not alive
 
 
 def _candidates(n: int, seed: int = 0):
@@ -95,11 +96,3 @@ def test_the_workers_end_with_the_process_that_started_them(tmp_path):
         time.sleep(0.2)
     assert not any(_alive(p) for p in workers)
 
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as f:  # a zombie is not alive (its parent is gone, or has not reaped it yet)
-        return f.read().split(")")[-1].split()[0] != "Z"

@@ -77,12 +77,16 @@ def _checked(*args) -> tuple[bool, object]:
 def _started(count: int) -> list[subprocess.Popen]:
     """`count` running workers, started where fewer are."""
     _workers[:] = [w for w in _workers if w.poll() is None]
-    root = str(Path(gsc.__file__).resolve().parent.parent)  # the workers import this very gsc
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
     while len(_workers) < count:
         _workers.append(subprocess.Popen([sys.executable, "-m", "gsc.planning.check_pool"], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, env=env))
+                                         stdout=subprocess.PIPE, env=_worker_env()))
     return _workers[:count]
+
+
+def _worker_env() -> dict[str, str]:
+    """This process's environment with this very gsc first on the workers' import path."""
+    root = str(Path(gsc.__file__).resolve().parent.parent)
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
 
 
 def _stop_workers() -> None:
